@@ -1,0 +1,157 @@
+"""The platform model: joint geometry, leg limits, DOF software limits, neutral and park poses.
+
+A `Platform` is immutable; every kinematic function takes one. The default is the Moog
+6DOF2000E fitted by scripts/fit_moog_6dof2000e.py; users describe their own in a TOML file
+(nvmp/platform_file.py has the format and its validation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from nvmp import kinematics, limits
+from nvmp.dofs import as_dofs
+
+DEFAULT_PLATFORM_FILE = "moog_6dof2000e.toml"
+
+
+class ForwardKinematicsError(ValueError):
+    """Forward kinematics found no trustworthy pose for some rows; `.result` has the details."""
+
+    def __init__(self, result: kinematics.ForwardKinematics) -> None:
+        bad = np.argwhere(~np.atleast_1d(result.converged))
+        reasons = np.atleast_1d(result.reason)
+        first = ", ".join(f"row {int(i[0])}: {reasons[tuple(i)]}" for i in bad[:5])
+        more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
+        super().__init__(f"forward kinematics failed for {len(bad)} pose(s): {first}{more}")
+        self.result = result
+
+
+@dataclass(frozen=True, eq=False)
+class Platform:
+    """A 6-6 Stewart platform. Arrays are in SI units, DOFs in NVMP order (see nvmp.dofs)."""
+
+    name: str
+    base_joints: np.ndarray  # (6, 3) m, a_i in the base frame R
+    platform_joints: np.ndarray  # (6, 3) m, b_i in the platform frame R'
+    home_height: float  # m, height of R' above R when heave = 0 (settled)
+    leg_min: float  # m
+    leg_max: float  # m
+    dof_min: np.ndarray  # (6,) software excursion limits, absolute (heave from settled)
+    dof_max: np.ndarray  # (6,)
+    velocity_min: np.ndarray  # (6,) rad/s, m/s
+    velocity_max: np.ndarray  # (6,)
+    acceleration_min: np.ndarray  # (6,) rad/s^2, m/s^2
+    acceleration_max: np.ndarray  # (6,)
+    neutral: np.ndarray  # (6,) the pose "Proceed to neutral" goes to; scaling scales about it
+    park: np.ndarray  # (6,) the settled pose
+    letters: tuple[str, ...] = ("A", "B", "C", "D", "E", "F")
+    colors: tuple[str, ...] = ("#e6194b", "#f58231", "#ffe119", "#3cb44b", "#4363d8", "#911eb4")
+    description: str = ""
+    # Derived once, used on every frame.
+    _leg_map: np.ndarray = field(init=False, repr=False)
+    characteristic_length: float = field(init=False, repr=False)
+    assembly_mode: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "base_joints", "platform_joints", "dof_min", "dof_max", "velocity_min", "velocity_max",
+            "acceleration_min", "acceleration_max", "neutral", "park",
+        ):  # fmt: skip
+            arr = np.array(getattr(self, name), dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "letters", tuple(self.letters))
+        object.__setattr__(self, "colors", tuple(self.colors))
+        object.__setattr__(self, "_leg_map", kinematics._leg_map(self))
+        radius = float(np.mean(np.linalg.norm(self.platform_joints[:, :2], axis=1)))
+        object.__setattr__(self, "characteristic_length", radius if radius > 0 else 1.0)
+        det = np.linalg.det(kinematics.twist_jacobian(self, self.neutral))
+        object.__setattr__(self, "assembly_mode", float(np.sign(det)))
+
+    # ---- construction -------------------------------------------------------------------
+    @classmethod
+    def default(cls) -> Platform:
+        """The Moog 6DOF2000E (geometry fitted to published limits; see its TOML file)."""
+        return _default_platform()
+
+    @classmethod
+    def load(cls, path: str | Path) -> Platform:
+        """Read and validate a platform TOML file; a bad file raises PlatformFileError naming the field."""
+        from nvmp.platform_file import load_platform
+
+        return load_platform(path)
+
+    def save(self, path: str | Path, header: str = "") -> None:
+        """Write this platform as TOML (readable back with `Platform.load`)."""
+        from nvmp.platform_file import dumps_platform
+
+        Path(path).write_text(dumps_platform(self, header=header), encoding="utf-8")
+
+    # ---- kinematics ---------------------------------------------------------------------
+    def leg_lengths(self, dofs: np.ndarray) -> np.ndarray:
+        """Leg lengths (m) for poses (..., 6) -> (..., 6)."""
+        return kinematics.leg_lengths(self, dofs)
+
+    def inverse(self, dofs: np.ndarray) -> kinematics.InverseKinematics:
+        """Leg vectors, lengths, directions and joint positions for poses (..., 6)."""
+        return kinematics.inverse(self, dofs)
+
+    def forward(self, lengths: np.ndarray, guess: np.ndarray | None = None, tolerance: float = 1e-10) -> np.ndarray:
+        """Pose(s) (..., 6) with the given leg lengths; raises ForwardKinematicsError if any fails."""
+        result = kinematics.forward(self, lengths, guess=guess, tolerance=tolerance)
+        if not np.all(result.converged):
+            raise ForwardKinematicsError(result)
+        return result.dofs
+
+    def jacobian(self, dofs: np.ndarray) -> np.ndarray:
+        """d(leg lengths)/d(DOFs), (..., 6, 6)."""
+        return kinematics.jacobian(self, dofs)
+
+    def check(self, dofs: np.ndarray) -> limits.LegLimitReport:
+        """Which legs are short or long for poses (..., 6), and by how much."""
+        return limits.check_pose(self, dofs)
+
+    def is_legal(self, dofs: np.ndarray) -> np.ndarray:
+        """(...,) True where every leg is within its limits."""
+        return limits.check_pose(self, dofs).legal
+
+    def clamp(self, dofs: np.ndarray) -> np.ndarray:
+        """DOFs clamped to the software excursion limits."""
+        return limits.clamp_dofs(self, as_dofs(dofs))
+
+    def to_dict(self) -> dict:
+        """Plain-Python description (for --json and the GUI)."""
+        from nvmp.dofs import DOF_NAMES
+
+        def per_dof(lo: np.ndarray, hi: np.ndarray) -> dict:
+            return {n: [float(lo[i]), float(hi[i])] for i, n in enumerate(DOF_NAMES)}
+
+        return {
+            "name": self.name,
+            "description": self.description,
+            "home_height": self.home_height,
+            "legs": {"min": self.leg_min, "max": self.leg_max, "letters": list(self.letters), "colors": list(self.colors)},
+            "joints": {"base": self.base_joints.tolist(), "platform": self.platform_joints.tolist()},
+            "poses": {"neutral": self.neutral.tolist(), "park": self.park.tolist()},
+            "limits": {
+                "range": per_dof(self.dof_min, self.dof_max),
+                "velocity": per_dof(self.velocity_min, self.velocity_max),
+                "acceleration": per_dof(self.acceleration_min, self.acceleration_max),
+            },
+            "neutral_leg_lengths": self.leg_lengths(self.neutral).tolist(),
+            "park_leg_lengths": self.leg_lengths(self.park).tolist(),
+        }
+
+
+@cache
+def _default_platform() -> Platform:
+    from nvmp.platform_file import loads_platform
+
+    text = resources.files("nvmp.platforms").joinpath(DEFAULT_PLATFORM_FILE).read_text(encoding="utf-8")
+    return loads_platform(text, source=DEFAULT_PLATFORM_FILE)

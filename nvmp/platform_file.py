@@ -1,0 +1,244 @@
+"""Platform TOML files: the format, its validation, and a writer.
+
+Format (units SI, DOFs in NVMP order roll, pitch, yaw, heave, surge, sway):
+
+    name = "My hexapod"
+    description = "free text"
+    home_height = 0.31              # m, platform frame above base frame at heave 0 (settled)
+
+    [legs]
+    min = 0.739                     # m, shortest and longest leg (joint centre to joint centre)
+    max = 1.019
+    letters = ["A", "B", "C", "D", "E", "F"]
+    colors = ["#e6194b", ...]       # "#rrggbb", one per leg
+
+    [joints]
+    base = [[x, y, z], ...]         # six base joints a_i, base frame (m)
+    platform = [[x, y, z], ...]     # six platform joints b_i, platform frame (m)
+
+    [poses]
+    neutral = [0, 0, 0, 0.2286, 0, 0]
+    park = [0, 0, 0, 0, 0, 0]
+
+    [limits.roll]                   # one table per DOF
+    range = [-0.3665, 0.3665]       # absolute excursion (heave from settled)
+    velocity = [-0.5236, 0.5236]    # rad/s or m/s
+    acceleration = [-8.73, 8.73]    # rad/s^2 or m/s^2
+
+Every problem raises PlatformFileError with the file and the field, e.g.
+"my.toml: joints.base[3]: expected 3 finite numbers, got [0.1, 'x', 0.2]".
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from nvmp.dofs import DOF_NAMES
+from nvmp.platform import Platform
+
+_TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits"}
+_COLOR = re.compile(r"^#[0-9a-fA-F]{6}$")
+
+
+class PlatformFileError(ValueError):
+    """A platform file that cannot be used; the message names the file and the field."""
+
+
+def load_platform(path: str | Path) -> Platform:
+    """Read and validate the platform file at `path`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PlatformFileError(f"{path}: cannot read: {exc}") from exc
+    return loads_platform(text, source=str(path))
+
+
+def loads_platform(text: str, source: str = "<platform>") -> Platform:
+    """Parse and validate platform TOML text; `source` names it in error messages."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PlatformFileError(f"{source}: not valid TOML: {exc}") from exc
+    return _Reader(source).platform(doc)
+
+
+class _Reader:
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, field: str, problem: str) -> PlatformFileError:
+        return PlatformFileError(f"{self.source}: {field}: {problem}")
+
+    def table(self, doc: dict, key: str, prefix: str, allowed: set[str]) -> dict:
+        field = f"{prefix}{key}"
+        if key not in doc:
+            raise self.fail(field, "missing table")
+        value = doc[key]
+        if not isinstance(value, dict):
+            raise self.fail(field, f"expected a table, got {value!r}")
+        for extra in sorted(set(value) - allowed):
+            raise self.fail(f"{field}.{extra}", f"unknown field (expected one of: {', '.join(sorted(allowed))})")
+        return value
+
+    def number(self, doc: dict, key: str, field: str) -> float:
+        if key not in doc:
+            raise self.fail(field, "missing")
+        value = doc[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.fail(field, f"expected a finite number, got {value!r}")
+        return float(value)
+
+    def vector(self, value: object, n: int, field: str) -> np.ndarray:
+        ok = isinstance(value, list) and len(value) == n
+        ok = ok and all(not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+        if not ok:
+            raise self.fail(field, f"expected {n} finite numbers, got {value!r}")
+        return np.array(value, dtype=np.float64)
+
+    def joints(self, doc: dict, key: str, field: str) -> np.ndarray:
+        if key not in doc:
+            raise self.fail(field, "missing")
+        value = doc[key]
+        if not isinstance(value, list) or len(value) != 6:
+            count = len(value) if isinstance(value, list) else type(value).__name__
+            raise self.fail(field, f"expected six joints [x, y, z], got {count}")
+        return np.stack([self.vector(v, 3, f"{field}[{i}]") for i, v in enumerate(value)])
+
+    def strings(self, doc: dict, key: str, field: str, default: tuple[str, ...], pattern: re.Pattern | None) -> tuple:
+        if key not in doc:
+            return default
+        value = doc[key]
+        if not isinstance(value, list) or len(value) != 6 or not all(isinstance(v, str) and v for v in value):
+            raise self.fail(field, f"expected six non-empty strings, got {value!r}")
+        if pattern is not None:
+            for i, v in enumerate(value):
+                if not pattern.match(v):
+                    raise self.fail(f"{field}[{i}]", f"expected a colour '#rrggbb', got {v!r}")
+        if len(set(value)) != 6:
+            raise self.fail(field, f"expected six different values, got {value!r}")
+        return tuple(value)
+
+    def platform(self, doc: dict) -> Platform:
+        for extra in sorted(set(doc) - _TOP_KEYS):
+            raise self.fail(extra, f"unknown field (expected one of: {', '.join(sorted(_TOP_KEYS))})")
+        name = doc.get("name", "unnamed platform")
+        if not isinstance(name, str):
+            raise self.fail("name", f"expected a string, got {name!r}")
+        description = doc.get("description", "")
+        if not isinstance(description, str):
+            raise self.fail("description", f"expected a string, got {description!r}")
+        home_height = self.number(doc, "home_height", "home_height")
+
+        legs = self.table(doc, "legs", "", {"min", "max", "letters", "colors"})
+        leg_min = self.number(legs, "min", "legs.min")
+        leg_max = self.number(legs, "max", "legs.max")
+        if not 0 < leg_min < leg_max:
+            raise self.fail("legs", f"need 0 < min < max, got min {leg_min} and max {leg_max}")
+        defaults = Platform.__dataclass_fields__
+        letters = self.strings(legs, "letters", "legs.letters", defaults["letters"].default, None)
+        colors = self.strings(legs, "colors", "legs.colors", defaults["colors"].default, _COLOR)
+
+        joints = self.table(doc, "joints", "", {"base", "platform"})
+        base = self.joints(joints, "base", "joints.base")
+        top = self.joints(joints, "platform", "joints.platform")
+
+        poses = self.table(doc, "poses", "", {"neutral", "park"})
+        neutral = self.vector(poses.get("neutral"), 6, "poses.neutral")
+        park = self.vector(poses.get("park"), 6, "poses.park")
+
+        lims = self.table(doc, "limits", "", set(DOF_NAMES))
+        bounds = {key: (np.empty(6), np.empty(6)) for key in ("range", "velocity", "acceleration")}
+        for i, dof in enumerate(DOF_NAMES):
+            table = self.table(lims, dof, "limits.", {"range", "velocity", "acceleration"})
+            for key, (lo, hi) in bounds.items():
+                field = f"limits.{dof}.{key}"
+                lo[i], hi[i] = self.vector(table.get(key), 2, field)
+                if key == "range" and not lo[i] < hi[i]:
+                    raise self.fail(field, f"need min < max, got {[lo[i], hi[i]]}")
+                if key != "range" and not lo[i] < 0 < hi[i]:
+                    raise self.fail(field, f"need min < 0 < max, got {[lo[i], hi[i]]}")
+            if not bounds["range"][0][i] <= neutral[i] <= bounds["range"][1][i]:
+                raise self.fail(f"limits.{dof}.range", f"does not contain the neutral {dof} {neutral[i]}")
+
+        try:
+            platform = Platform(
+                name=name, description=description, base_joints=base, platform_joints=top,
+                home_height=home_height, leg_min=leg_min, leg_max=leg_max,
+                dof_min=bounds["range"][0], dof_max=bounds["range"][1],
+                velocity_min=bounds["velocity"][0], velocity_max=bounds["velocity"][1],
+                acceleration_min=bounds["acceleration"][0], acceleration_max=bounds["acceleration"][1],
+                neutral=neutral, park=park, letters=letters, colors=colors,
+            )  # fmt: skip
+        except np.linalg.LinAlgError as exc:
+            raise self.fail("joints", f"degenerate geometry: {exc}") from exc
+        for pose in ("neutral", "park"):
+            report = platform.check(getattr(platform, pose))
+            if not report.legal:
+                problems = "; ".join(report.describe(platform.letters))
+                raise self.fail(f"poses.{pose}", f"not reachable within the leg limits: {problems}")
+        if platform.assembly_mode == 0 or kinematics_condition(platform) > 1e8:
+            raise self.fail("joints", "the neutral pose is singular (the legs cannot hold the platform)")
+        return platform
+
+
+def kinematics_condition(platform: Platform) -> float:
+    """Condition number at neutral (a singular layout, e.g. all legs vertical, is unusable)."""
+    from nvmp.kinematics import condition_number
+
+    return float(condition_number(platform, platform.neutral))
+
+
+def _num(x: float) -> str:
+    """A float that TOML reads back bit-for-bit (repr round-trips)."""
+    text = repr(float(x))
+    return text if ("." in text or "e" in text or "inf" in text or "nan" in text) else text + ".0"
+
+
+def _vec(values: np.ndarray) -> str:
+    return "[" + ", ".join(_num(v) for v in values) + "]"
+
+
+def _str(text: str) -> str:
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+    return f'"{escaped}"'
+
+
+def dumps_platform(platform: Platform, header: str = "") -> str:
+    """TOML text for `platform`; `header` becomes leading '#' comment lines."""
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    if lines:
+        lines.append("")
+    lines += [
+        f"name = {_str(platform.name)}",
+        f"description = {_str(platform.description)}",
+        f"home_height = {_num(platform.home_height)}",
+        "",
+        "[legs]",
+        f"min = {_num(platform.leg_min)}",
+        f"max = {_num(platform.leg_max)}",
+        "letters = [" + ", ".join(_str(s) for s in platform.letters) + "]",
+        "colors = [" + ", ".join(_str(s) for s in platform.colors) + "]",
+        "",
+        "[joints]",
+        "base = [\n" + "".join(f"    {_vec(j)},\n" for j in platform.base_joints) + "]",
+        "platform = [\n" + "".join(f"    {_vec(j)},\n" for j in platform.platform_joints) + "]",
+        "",
+        "[poses]",
+        f"neutral = {_vec(platform.neutral)}",
+        f"park = {_vec(platform.park)}",
+    ]
+    for i, dof in enumerate(DOF_NAMES):
+        lines += [
+            "",
+            f"[limits.{dof}]",
+            f"range = {_vec([platform.dof_min[i], platform.dof_max[i]])}",
+            f"velocity = {_vec([platform.velocity_min[i], platform.velocity_max[i]])}",
+            f"acceleration = {_vec([platform.acceleration_min[i], platform.acceleration_max[i]])}",
+        ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,184 @@
+"""DOF scaling: bring commanded poses inside the leg limits (paper, "Piston lengths and DOF scaling").
+
+Both methods first clamp every DOF to the platform's software excursion limits, as the paper
+does, then scale poses whose legs are still out of range. Both are vectorised over a whole ride:
+DOFs of shape (..., 6) in, scaled DOFs of the same shape and a per-frame report out.
+
+- "heuristic": the paper's error minimisation. Cycle k (from 1) uses the dynamic move limit
+  dml = mlimit * k and multiplies roll, pitch, yaw, surge and sway by (1 - dml), each cycle on the
+  previous cycle's value; when a leg is below its minimum, heave is pulled toward neutral by the
+  same factor. Cycles repeat until every leg is legal. The cumulative factor prod(1 - mlimit k)
+  falls slowly, then fast, then decays slowly: the shape of the paper's Figure 5.
+- "exact": the largest uniform factor s in [0, 1] about the neutral pose, neutral + s (pose -
+  neutral), for which every pose on the way from neutral is legal (the first boundary crossing,
+  not merely a legal point beyond an illegal stretch). Keeps more of the motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from nvmp.dofs import ANGLES, HEAVE, HEURISTIC_SCALED, as_dofs
+from nvmp.limits import LEG_TOLERANCE, clamp_dofs
+
+if TYPE_CHECKING:
+    from nvmp.platform import Platform
+
+Method = Literal["heuristic", "exact"]
+METHODS: tuple[str, ...] = ("heuristic", "exact")
+
+MLIMIT = 0.01
+# The cycle budget that stands for one 1/60 s frame in the paper's 2003 implementation. The paper
+# gives no figure, but Table 1 bounds it: its "Smooth" ride needed dml 0.54 (54 cycles at
+# mlimit 0.01) on a frame that was not counted as excess, so the budget was above 54; and at 100
+# cycles dml reaches 1, which zeroes the motion outright. 60 is the smallest round figure that
+# agrees with the paper. Frames over budget are still scaled until legal (safety first); they
+# are only flagged "excess".
+CYCLE_BUDGET = 60
+# Exact method: s is found to within this (dimensionless) tolerance.
+EXACT_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class ScalingResult:
+    """Scaled poses and, per frame, what the scaling did."""
+
+    dofs: np.ndarray  # (..., 6) legal poses
+    violated: np.ndarray  # (...,) bool: the clamped pose had a leg out of range
+    cycles: np.ndarray  # (...,) int: heuristic cycles used (0 for "exact" and legal frames)
+    dml: np.ndarray  # (...,) final dynamic move limit, mlimit * cycles (0 when not violated)
+    excess: np.ndarray  # (...,) bool: needed more cycles than the frame's budget
+    factor: np.ndarray  # (...,) fraction of the clamped motion kept (1 when legal)
+    clamped: np.ndarray  # (...,) bool: some DOF was outside its software limits
+    method: str
+
+
+def scale(
+    platform: Platform,
+    dofs: np.ndarray,
+    method: Method = "heuristic",
+    *,
+    mlimit: float = MLIMIT,
+    cycle_budget: int = CYCLE_BUDGET,
+    tolerance: float = EXACT_TOLERANCE,
+) -> ScalingResult:
+    """Clamp poses (..., 6) to the software limits, then scale illegal ones until legal.
+
+    `method` is "heuristic" (the paper's, parameters `mlimit` and `cycle_budget`) or "exact"
+    (bisection to `tolerance`). Non-finite DOFs are replaced by neutral before clamping.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown scaling method {method!r}; choose one of {', '.join(METHODS)}")
+    if not 0 < mlimit <= 1:
+        raise ValueError(f"mlimit must be in (0, 1], got {mlimit}")
+    raw = as_dofs(dofs)
+    shape = raw.shape[:-1]
+    flat = raw.reshape(-1, 6)
+    clamped_dofs = clamp_dofs(platform, flat)
+    clamped = np.any(clamped_dofs != flat, axis=1)
+    lengths = platform.leg_lengths(clamped_dofs)
+    violated = ~_legal(platform, lengths)
+    n = flat.shape[0]
+    cycles = np.zeros(n, dtype=np.int64)
+    factor = np.ones(n)
+    out = clamped_dofs.copy()
+    idx = np.flatnonzero(violated)
+    if idx.size:
+        if method == "heuristic":
+            out[idx], cycles[idx], factor[idx] = _heuristic(platform, clamped_dofs[idx], lengths[idx], mlimit)
+        else:
+            out[idx], factor[idx] = _exact(platform, clamped_dofs[idx], tolerance)
+    dml = np.minimum(cycles * mlimit, 1.0)
+    return ScalingResult(
+        dofs=out.reshape(raw.shape),
+        violated=violated.reshape(shape),
+        cycles=cycles.reshape(shape),
+        dml=dml.reshape(shape),
+        excess=(cycles > cycle_budget).reshape(shape),
+        factor=factor.reshape(shape),
+        clamped=clamped.reshape(shape),
+        method=method,
+    )
+
+
+def _legal(platform: Platform, lengths: np.ndarray) -> np.ndarray:
+    return np.all((lengths >= platform.leg_min - LEG_TOLERANCE) & (lengths <= platform.leg_max + LEG_TOLERANCE), axis=-1)
+
+
+def _margin(platform: Platform, lengths: np.ndarray) -> np.ndarray:
+    """Distance (m) of the nearest leg to its nearest limit; negative when out of range."""
+    return np.min(np.minimum(lengths - platform.leg_min, platform.leg_max - lengths), axis=-1)
+
+
+def _heuristic(
+    platform: Platform, dofs: np.ndarray, lengths: np.ndarray, mlimit: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's cycles on frames that are all violated: (scaled, cycles, factor kept)."""
+    dofs = dofs.copy()
+    n = dofs.shape[0]
+    cycles = np.zeros(n, dtype=np.int64)
+    factor = np.ones(n)
+    neutral_heave = platform.neutral[HEAVE]
+    active = np.arange(n)
+    short = np.any(lengths < platform.leg_min - LEG_TOLERANCE, axis=1)
+    last_cycle = int(np.ceil(1.0 / mlimit))  # dml reaches 1 here: the scaled DOFs become zero
+    for cycno in range(1, last_cycle + 1):
+        keep = 1.0 - min(mlimit * cycno, 1.0)
+        sub = dofs[active]
+        sub[:, HEURISTIC_SCALED] *= keep
+        sub[short, HEAVE] = neutral_heave + (sub[short, HEAVE] - neutral_heave) * keep
+        dofs[active] = sub
+        cycles[active] = cycno
+        factor[active] *= keep
+        lengths = platform.leg_lengths(sub)
+        ok = _legal(platform, lengths)
+        active, lengths = active[~ok], lengths[~ok]
+        if active.size == 0:
+            return dofs, cycles, factor
+        short = np.any(lengths < platform.leg_min - LEG_TOLERANCE, axis=1)
+    # Only heave is left and it is still illegal (possible only on a platform whose heave range
+    # reaches beyond its legs): the neutral pose is legal by construction of every Platform.
+    dofs[active] = platform.neutral
+    factor[active] = 0.0
+    return dofs, cycles, factor
+
+
+def _exact(platform: Platform, dofs: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Largest s in [0, 1] such that neutral + t (pose - neutral) is legal for every t <= s.
+
+    A leg's length changes with t no faster than L = |d translation| + (|d roll| + |d pitch| +
+    |d yaw|) * max|b_i| (the platform joint moves at most that far per unit t). So from a legal
+    point with margin m, the next m / L of t is certainly legal: we march by such certified
+    steps, which cannot jump over a boundary, and when the certified step is smaller than the
+    tolerance we step by the tolerance; the first step that lands out of range ends the search
+    within `tolerance` of the first boundary crossing.
+    """
+    neutral = platform.neutral
+    delta = dofs - neutral
+    reach = np.max(np.linalg.norm(platform.platform_joints, axis=1))
+    lipschitz = np.linalg.norm(delta[:, 3:], axis=1) + np.sum(np.abs(delta[:, ANGLES]), axis=1) * reach
+    lipschitz = np.maximum(lipschitz, 1e-300)
+    n = dofs.shape[0]
+    s = np.zeros(n)
+    margin = np.full(n, _margin(platform, platform.leg_lengths(neutral)))
+    active = np.arange(n)
+    # Each certified step shrinks the distance to the boundary by a fixed fraction, so a few
+    # hundred steps reach the tolerance; the cap only guards against pathological geometry and
+    # then returns the (still legal, certified) s reached so far.
+    for _ in range(10_000):
+        step = np.maximum(margin[active] / lipschitz[active], tolerance)
+        trial = np.minimum(s[active] + step, 1.0)
+        lengths = platform.leg_lengths(neutral + trial[:, None] * delta[active])
+        ok = _legal(platform, lengths)
+        s[active[ok]] = trial[ok]
+        margin[active[ok]] = _margin(platform, lengths[ok])
+        # Done: a step failed (the boundary is within `tolerance`, or within the certified step
+        # that ended exactly on it), or s reached 1.
+        finished = ~ok | (trial >= 1.0)
+        active = active[~finished]
+        if active.size == 0:
+            break
+    return neutral + s[:, None] * delta, s
