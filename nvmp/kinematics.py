@@ -13,6 +13,7 @@ Every function works on any leading batch shape: DOFs of shape (..., 6) give leg
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -79,55 +80,96 @@ def inverse(platform: Platform, dofs: np.ndarray) -> InverseKinematics:
 
 
 def _leg_map(platform: Platform) -> np.ndarray:
-    """(13, 18) matrix M so that [Q as 9 entries, r, 1] @ M = the six leg vectors, flattened.
+    """(18, 13) matrix M so that M @ [Q as 9 entries, r, 1] = the six leg vectors, flattened.
 
     Leg vector i, component j: sum_k Q[j, k] b[i, k] + r[j] - a[i, j]. Folding the whole of
     eq. 4 into one matrix product lets BLAS do the work for a batch in a single call.
     """
     b, a = platform.platform_joints, platform.base_joints
-    m = np.zeros((13, 18))
+    m = np.zeros((18, 13))
     for i in range(6):
         for j in range(3):
-            col = 3 * i + j
-            m[3 * j : 3 * j + 3, col] = b[i]
-            m[9 + j, col] = 1.0
-            m[12, col] = -a[i, j]
-    m[12, 2::3] += platform.home_height  # heave is measured from the settled position
+            row = 3 * i + j
+            m[row, 3 * j : 3 * j + 3] = b[i]
+            m[row, 9 + j] = 1.0
+            m[row, 12] = -a[i, j]
+    m[2::3, 12] += platform.home_height  # heave is measured from the settled position
     return m
+
+
+def _pose_features(dofs: np.ndarray) -> np.ndarray:
+    """(13, n) features [Q entries, surge, sway, heave, 1] of poses (n, 6), one pose per column.
+
+    Column-per-pose (structure of arrays) keeps every elementwise operation on contiguous rows,
+    about twice as fast as working on the columns of an (n, 13) array.
+    """
+    n = dofs.shape[0]
+    x = np.empty((13, n))
+    angles = dofs[:, :3].T
+    c, s = np.cos(angles), np.sin(angles)
+    cr, cp, cy = c
+    sr, sp, sy = s
+    spcr, spsr = sp * cr, sp * sr
+    np.multiply(cy, cp, out=x[0])
+    np.subtract(cy * spsr, sy * cr, out=x[1])
+    np.add(cy * spcr, sy * sr, out=x[2])
+    np.multiply(sy, cp, out=x[3])
+    np.add(sy * spsr, cy * cr, out=x[4])
+    np.subtract(sy * spcr, cy * sr, out=x[5])
+    np.negative(sp, out=x[6])
+    np.multiply(cp, sr, out=x[7])
+    np.multiply(cp, cr, out=x[8])
+    x[9] = dofs[:, SURGE]
+    x[10] = dofs[:, SWAY]
+    x[11] = dofs[:, HEAVE]
+    x[12] = 1.0
+    return x
+
+
+def one_pose_lengths(platform: Platform, pose: list[float]) -> list[float]:
+    """Leg lengths of one pose given as six Python floats, as a list of six floats.
+
+    A batch of one would pay the per-call overhead of ~30 numpy operations; plain floats for the
+    features and a single small matrix product are ~5x faster. The interactive 60 Hz path and
+    single-pose API calls use this.
+    """
+    roll, pitch, yaw, heave, surge, sway = pose
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    spcr, spsr = sp * cr, sp * sr
+    x = np.array(
+        [cy * cp, cy * spsr - sy * cr, cy * spcr + sy * sr, sy * cp, sy * spsr + cy * cr, sy * spcr - cy * sr,
+         -sp, cp * sr, cp * cr, surge, sway, heave, 1.0]
+    )  # fmt: skip
+    v = (platform._leg_map @ x).tolist()
+    return [math.sqrt(v[i] * v[i] + v[i + 1] * v[i + 1] + v[i + 2] * v[i + 2]) for i in range(0, 18, 3)]
 
 
 def leg_lengths(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     """The six leg lengths (m) for poses of shape (..., 6) -> (..., 6); the fast path."""
     dofs = as_dofs(dofs)
+    if dofs.size == 6:
+        return np.array(one_pose_lengths(platform, dofs.reshape(6).tolist())).reshape(dofs.shape)
+    m = platform._leg_map
     flat = dofs.reshape(-1, 6)
     out = np.empty((flat.shape[0], 6))
-    m = platform._leg_map
     for start in range(0, flat.shape[0], _CHUNK):
         chunk = flat[start : start + _CHUNK]
-        n = chunk.shape[0]
-        c = np.cos(chunk[:, :3])
-        s = np.sin(chunk[:, :3])
-        cr, cp, cy = c[:, 0], c[:, 1], c[:, 2]
-        sr, sp, sy = s[:, 0], s[:, 1], s[:, 2]
-        x = np.empty((n, 13))
-        spcr, spsr = sp * cr, sp * sr
-        x[:, 0] = cy * cp
-        x[:, 1] = cy * spsr - sy * cr
-        x[:, 2] = cy * spcr + sy * sr
-        x[:, 3] = sy * cp
-        x[:, 4] = sy * spsr + cy * cr
-        x[:, 5] = sy * spcr - cy * sr
-        x[:, 6] = -sp
-        x[:, 7] = cp * sr
-        x[:, 8] = cp * cr
-        x[:, 9] = chunk[:, SURGE]
-        x[:, 10] = chunk[:, SWAY]
-        x[:, 11] = chunk[:, HEAVE]
-        x[:, 12] = 1.0
-        legs = x @ m
+        legs = m @ _pose_features(chunk)  # (18, n)
         legs *= legs
-        np.sqrt(legs.reshape(n, 6, 3).sum(axis=2), out=out[start : start + n])
+        out[start : start + chunk.shape[0]] = np.sqrt(legs.reshape(6, 3, -1).sum(axis=1)).T
     return out.reshape(dofs.shape)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis; np.cross costs ~100 us per call on the small arrays used here."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
 
 
 def euler_rate_matrix(dofs: np.ndarray) -> np.ndarray:
@@ -153,7 +195,17 @@ def _angular(dofs: np.ndarray, rates: np.ndarray, accels: np.ndarray | None) -> 
     zero = np.zeros_like(pitch)
     # dE/dt, column by column (the yaw column is constant).
     edot = np.stack(
-        [-sy * cp * yd - cy * sp * pd, -cy * yd, zero, cy * cp * yd - sy * sp * pd, -sy * yd, zero, -cp * pd, zero, zero],
+        [
+            -sy * cp * yd - cy * sp * pd,
+            -cy * yd,
+            zero,
+            cy * cp * yd - sy * sp * pd,
+            -sy * yd,
+            zero,
+            -cp * pd,
+            zero,
+            zero,
+        ],
         axis=-1,
     ).reshape(e.shape)
     alpha = np.einsum("...ij,...j->...i", e, accels[..., :3]) + np.einsum("...ij,...j->...i", edot, rates[..., :3])
@@ -173,7 +225,7 @@ def jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     """
     ik = inverse(platform, dofs)
     p = ik.platform_joints - positions(platform, dofs)[..., None, :]
-    moment = np.cross(p, ik.directions)
+    moment = _cross(p, ik.directions)
     e = euler_rate_matrix(dofs)
     j = np.empty(ik.lengths.shape + (6,))
     j[..., :3] = np.einsum("...ik,...kj->...ij", moment, e)
@@ -192,7 +244,7 @@ def twist_jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     """
     ik = inverse(platform, dofs)
     p = ik.platform_joints - positions(platform, dofs)[..., None, :]
-    moment = np.cross(p, ik.directions) / platform.characteristic_length
+    moment = _cross(p, ik.directions) / platform.characteristic_length
     return np.concatenate([ik.directions, moment], axis=-1)
 
 
@@ -214,14 +266,14 @@ def leg_rates(
     ik = inverse(platform, dofs)
     p = ik.platform_joints - positions(platform, dofs)[..., None, :]
     w, alpha = _angular(dofs, dof_rates, None if dof_accels is None else as_dofs(dof_accels))
-    v_b = _linear(dof_rates)[..., None, :] + np.cross(w[..., None, :], p)
+    v_b = _linear(dof_rates)[..., None, :] + _cross(w[..., None, :], p)
     velocity = np.einsum("...ij,...ij->...i", ik.directions, v_b)
     if dof_accels is None:
         return velocity, np.full_like(velocity, np.nan)
     a_b = (
         _linear(as_dofs(dof_accels))[..., None, :]
-        + np.cross(alpha[..., None, :], p)
-        + np.cross(w[..., None, :], np.cross(w[..., None, :], p))
+        + _cross(alpha[..., None, :], p)
+        + _cross(w[..., None, :], _cross(w[..., None, :], p))
     )
     swing = (np.einsum("...ij,...ij->...i", v_b, v_b) - velocity**2) / ik.lengths
     return velocity, np.einsum("...ij,...ij->...i", ik.directions, a_b) + swing

@@ -74,8 +74,11 @@ def clamp_dofs(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     to anything meaningful, so it is replaced by that DOF's neutral value rather than passed on.
     """
     dofs = as_dofs(dofs)
-    clean = np.where(np.isnan(dofs), platform.neutral, dofs)
-    return np.clip(clean, platform.dof_min, platform.dof_max)
+    nan = np.isnan(dofs)
+    if nan.any():
+        dofs = np.where(nan, platform.neutral, dofs)
+    # minimum/maximum directly: np.clip's wrapper costs more than the work on one pose.
+    return np.minimum(np.maximum(dofs, platform.dof_min), platform.dof_max)
 
 
 def dof_violations(platform: Platform, dofs: np.ndarray) -> list[str]:

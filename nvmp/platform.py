@@ -136,7 +136,12 @@ class Platform:
             "name": self.name,
             "description": self.description,
             "home_height": self.home_height,
-            "legs": {"min": self.leg_min, "max": self.leg_max, "letters": list(self.letters), "colors": list(self.colors)},
+            "legs": {
+                "min": self.leg_min,
+                "max": self.leg_max,
+                "letters": list(self.letters),
+                "colors": list(self.colors),
+            },
             "joints": {"base": self.base_joints.tolist(), "platform": self.platform_joints.tolist()},
             "poses": {"neutral": self.neutral.tolist(), "park": self.park.tolist()},
             "limits": {

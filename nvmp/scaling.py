@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from nvmp.dofs import ANGLES, HEAVE, HEURISTIC_SCALED, as_dofs
+from nvmp.kinematics import one_pose_lengths
 from nvmp.limits import LEG_TOLERANCE, clamp_dofs
 
 if TYPE_CHECKING:
@@ -75,28 +76,30 @@ def scale(
     if not 0 < mlimit <= 1:
         raise ValueError(f"mlimit must be in (0, 1], got {mlimit}")
     raw = as_dofs(dofs)
+    if raw.ndim == 1 and method == "heuristic":
+        return _heuristic_one(platform, raw.tolist(), mlimit, cycle_budget)
     shape = raw.shape[:-1]
     flat = raw.reshape(-1, 6)
     clamped_dofs = clamp_dofs(platform, flat)
-    clamped = np.any(clamped_dofs != flat, axis=1)
+    clamped = (clamped_dofs != flat).any(axis=1)
     lengths = platform.leg_lengths(clamped_dofs)
     violated = ~_legal(platform, lengths)
     n = flat.shape[0]
     cycles = np.zeros(n, dtype=np.int64)
     factor = np.ones(n)
-    out = clamped_dofs.copy()
+    out = clamped_dofs
     idx = np.flatnonzero(violated)
     if idx.size:
+        out = clamped_dofs.copy()
         if method == "heuristic":
             out[idx], cycles[idx], factor[idx] = _heuristic(platform, clamped_dofs[idx], lengths[idx], mlimit)
         else:
             out[idx], factor[idx] = _exact(platform, clamped_dofs[idx], tolerance)
-    dml = np.minimum(cycles * mlimit, 1.0)
     return ScalingResult(
         dofs=out.reshape(raw.shape),
         violated=violated.reshape(shape),
         cycles=cycles.reshape(shape),
-        dml=dml.reshape(shape),
+        dml=np.minimum(cycles * mlimit, 1.0).reshape(shape),
         excess=(cycles > cycle_budget).reshape(shape),
         factor=factor.reshape(shape),
         clamped=clamped.reshape(shape),
@@ -105,7 +108,7 @@ def scale(
 
 
 def _legal(platform: Platform, lengths: np.ndarray) -> np.ndarray:
-    return np.all((lengths >= platform.leg_min - LEG_TOLERANCE) & (lengths <= platform.leg_max + LEG_TOLERANCE), axis=-1)
+    return ((lengths >= platform.leg_min - LEG_TOLERANCE) & (lengths <= platform.leg_max + LEG_TOLERANCE)).all(axis=-1)
 
 
 def _margin(platform: Platform, lengths: np.ndarray) -> np.ndarray:
@@ -144,6 +147,46 @@ def _heuristic(
     dofs[active] = platform.neutral
     factor[active] = 0.0
     return dofs, cycles, factor
+
+
+def _heuristic_one(platform: Platform, pose: list[float], mlimit: float, cycle_budget: int) -> ScalingResult:
+    """The heuristic for one pose in plain floats: the same steps as `_heuristic` and `scale`.
+
+    The 60 Hz loop and single-pose callers pay ~2 us per numpy call; doing one pose's clamping,
+    legality test and cycles on Python floats keeps a legal pose under ~15 us. Tests check that it
+    agrees exactly with the vectorised path.
+    """
+    lo_dof, hi_dof, neutral = platform.dof_min.tolist(), platform.dof_max.tolist(), platform.neutral.tolist()
+    clean = [neutral[i] if v != v else v for i, v in enumerate(pose)]  # NaN -> neutral
+    dofs = [min(max(v, lo_dof[i]), hi_dof[i]) for i, v in enumerate(clean)]
+    clamped = dofs != pose
+    lo, hi = platform.leg_min - LEG_TOLERANCE, platform.leg_max + LEG_TOLERANCE
+    lengths = one_pose_lengths(platform, dofs)
+    violated = not (min(lengths) >= lo and max(lengths) <= hi)
+    cycles, factor = 0, 1.0
+    if violated:
+        for cycno in range(1, int(np.ceil(1.0 / mlimit)) + 1):
+            keep = 1.0 - min(mlimit * cycno, 1.0)
+            short = min(lengths) < lo
+            heave = dofs[HEAVE]
+            dofs = [v * keep for v in dofs]
+            dofs[HEAVE] = neutral[HEAVE] + (heave - neutral[HEAVE]) * keep if short else heave
+            cycles, factor = cycno, factor * keep
+            lengths = one_pose_lengths(platform, dofs)
+            if min(lengths) >= lo and max(lengths) <= hi:
+                break
+        else:
+            dofs, factor = list(neutral), 0.0
+    return ScalingResult(
+        dofs=np.array(dofs),
+        violated=np.array(violated),
+        cycles=np.array(cycles),
+        dml=np.array(min(cycles * mlimit, 1.0)),
+        excess=np.array(cycles > cycle_budget),
+        factor=np.array(factor),
+        clamped=np.array(clamped),
+        method="heuristic",
+    )
 
 
 def _exact(platform: Platform, dofs: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
