@@ -149,7 +149,20 @@ def _heuristic(
     return dofs, cycles, factor
 
 
-def _heuristic_one(platform: Platform, pose: list[float], mlimit: float, cycle_budget: int) -> ScalingResult:
+def heuristic_trace(platform: Platform, dofs: np.ndarray, mlimit: float = MLIMIT) -> np.ndarray:
+    """The DOFs of one pose after each heuristic cycle, (cycles + 1, 6): row 0 is the clamped pose.
+
+    This is the paper's Figure 5 for any pose; the GUI and the tests use it to show how a frame
+    was scaled.
+    """
+    trace: list[list[float]] = []
+    _heuristic_one(platform, as_dofs(dofs).reshape(6).tolist(), mlimit, CYCLE_BUDGET, trace)
+    return np.array(trace)
+
+
+def _heuristic_one(
+    platform: Platform, pose: list[float], mlimit: float, cycle_budget: int, trace: list | None = None
+) -> ScalingResult:
     """The heuristic for one pose in plain floats: the same steps as `_heuristic` and `scale`.
 
     The 60 Hz loop and single-pose callers pay ~2 us per numpy call; doing one pose's clamping,
@@ -163,6 +176,8 @@ def _heuristic_one(platform: Platform, pose: list[float], mlimit: float, cycle_b
     lo, hi = platform.leg_min - LEG_TOLERANCE, platform.leg_max + LEG_TOLERANCE
     lengths = one_pose_lengths(platform, dofs)
     violated = not (min(lengths) >= lo and max(lengths) <= hi)
+    if trace is not None:
+        trace.append(dofs)
     cycles, factor = 0, 1.0
     if violated:
         for cycno in range(1, int(np.ceil(1.0 / mlimit)) + 1):
@@ -172,11 +187,15 @@ def _heuristic_one(platform: Platform, pose: list[float], mlimit: float, cycle_b
             dofs = [v * keep for v in dofs]
             dofs[HEAVE] = neutral[HEAVE] + (heave - neutral[HEAVE]) * keep if short else heave
             cycles, factor = cycno, factor * keep
+            if trace is not None:
+                trace.append(dofs)
             lengths = one_pose_lengths(platform, dofs)
             if min(lengths) >= lo and max(lengths) <= hi:
                 break
         else:
             dofs, factor = list(neutral), 0.0
+            if trace is not None:
+                trace.append(dofs)
     return ScalingResult(
         dofs=np.array(dofs),
         violated=np.array(violated),

@@ -1,0 +1,228 @@
+"""The `nvmp` command line: a thin shell over the numerical core.
+
+Exit status: 0 on success, 1 when some rows could not be solved (fk) or are out of range
+(ik --strict), 2 on bad input (a clear one-line message on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from nvmp import kinematics
+from nvmp.csv_rows import RowsError, parse_rows
+from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.platform import Platform
+from nvmp.platform_file import PlatformFileError
+
+CONVENTIONS = """\
+conventions:
+  DOFs, in this order everywhere: roll, pitch, yaw (rad), heave, surge, sway (m).
+  Frame: right-handed, X forward (surge), Y left (sway), Z up (heave). Heave is measured up
+  from the settled (park) position, so the 6DOF2000E's neutral pose has heave 0.2286 m.
+  Rotation Q = Rz(yaw) Ry(pitch) Rx(roll): +roll lowers the right side (-Y), +pitch lowers the
+  front (+X), +yaw turns the front to the left (+Y), seen from above counter-clockwise.
+  Leg lengths are joint centre to joint centre, in metres, legs A-F (see `nvmp platform`).
+"""
+
+
+class CliError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+def _platform(args: argparse.Namespace) -> Platform:
+    return Platform.load(args.platform) if args.platform else Platform.default()
+
+
+def _read_text(source: str) -> tuple[str, str]:
+    if source == "-":
+        return sys.stdin.read(), "<stdin>"
+    try:
+        return Path(source).read_text(encoding="utf-8"), source
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CliError(f"{source}: cannot read: {exc}") from exc
+
+
+def cmd_platform(args: argparse.Namespace) -> int:
+    platform = _platform(args)
+    info = platform.to_dict()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{platform.name}\n{platform.description}\n")
+    print(f"legs {platform.leg_min:.4f} .. {platform.leg_max:.4f} m; home height {platform.home_height:.4f} m")
+    print(f"{'leg':4s} {'colour':8s} {'base joint (m)':>28s} {'platform joint (m)':>28s}")
+    for i, letter in enumerate(platform.letters):
+        a, b = platform.base_joints[i], platform.platform_joints[i]
+        print(f"{letter:4s} {platform.colors[i]:8s} {_triple(a):>28s} {_triple(b):>28s}")
+    print(
+        f"\n{'dof':6s} {'unit':4s} {'range':>20s} {'velocity':>20s} {'acceleration':>22s} {'neutral':>8s} {'park':>8s}"
+    )
+    for i, name in enumerate(DOF_NAMES):
+        print(
+            f"{name:6s} {DOF_UNITS[i]:4s} {_pair(platform.dof_min[i], platform.dof_max[i]):>20s} "
+            f"{_pair(platform.velocity_min[i], platform.velocity_max[i]):>20s} "
+            f"{_pair(platform.acceleration_min[i], platform.acceleration_max[i]):>22s} "
+            f"{platform.neutral[i]:8.4f} {platform.park[i]:8.4f}"
+        )
+    print(f"\nneutral leg lengths: {_row(platform.leg_lengths(platform.neutral))}")
+    print(f"park leg lengths:    {_row(platform.leg_lengths(platform.park))}")
+    return 0
+
+
+def _triple(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:+.4f}" for x in v) + ")"
+
+
+def _pair(lo: float, hi: float) -> str:
+    return f"{lo:+.4f} .. {hi:+.4f}"
+
+
+def _row(values: np.ndarray) -> str:
+    return " ".join(f"{v:.6f}" for v in values)
+
+
+def cmd_ik(args: argparse.Namespace) -> int:
+    platform = _platform(args)
+    text, source = _read_text(args.file)
+    try:
+        poses = parse_rows(text, 6, source)
+    except RowsError as exc:
+        raise CliError(str(exc)) from exc
+    report = platform.check(poses)
+    rows = []
+    for i in range(len(poses)):
+        rows.append(
+            {
+                "row": i + 1,
+                "dofs": poses[i].tolist(),
+                "lengths": report.lengths[i].tolist(),
+                "legal": bool(report.legal[i]),
+                "violations": _violations(platform, report, i),
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print("row," + ",".join(platform.letters) + ",out of range")
+        for r in rows:
+            flags = "; ".join(r["violations"])
+            print(f"{r['row']}," + ",".join(f"{v:.6f}" for v in r["lengths"]) + f",{flags}")
+    return 1 if args.strict and not all(r["legal"] for r in rows) else 0
+
+
+def _violations(platform: Platform, report: object, i: int) -> list[str]:
+    out = []
+    for k, letter in enumerate(platform.letters):
+        if report.short[i, k]:
+            out.append(f"{letter} short by {report.shortfall[i, k]:.6f} m")
+        if report.long[i, k]:
+            out.append(f"{letter} long by {report.overshoot[i, k]:.6f} m")
+    return out
+
+
+def cmd_fk(args: argparse.Namespace) -> int:
+    platform = _platform(args)
+    text, source = _read_text(args.file)
+    try:
+        lengths = parse_rows(text, 6, source)
+    except RowsError as exc:
+        raise CliError(str(exc)) from exc
+    # Each row warm-starts from the previous solved pose: consecutive rows of a recording are
+    # close together, so Newton needs 2-4 iterations instead of starting at neutral every time.
+    guess = platform.neutral
+    rows = []
+    for i, row in enumerate(lengths):
+        result = kinematics.forward(platform, row, guess=guess)
+        if not bool(result.converged):
+            result = kinematics.forward(platform, row)  # retry from neutral
+        entry: dict = {"row": i + 1, "lengths": row.tolist()}
+        if bool(result.converged):
+            guess = result.dofs
+            entry.update(dofs=result.dofs.tolist(), iterations=int(result.iterations))
+            entry["legal"] = bool(platform.is_legal(result.dofs))
+        else:
+            entry["error"] = f"{result.reason}; residual {float(result.residual):.3g} m"
+        rows.append(entry)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print("row," + ",".join(DOF_NAMES) + ",iterations,note")
+        for r in rows:
+            if "error" in r:
+                print(f"{r['row']}," + "," * 6 + f",error: {r['error']}")
+            else:
+                note = "" if r["legal"] else "legs out of range"
+                print(f"{r['row']}," + ",".join(f"{v:.9f}" for v in r["dofs"]) + f",{r['iterations']},{note}")
+    failed = [r for r in rows if "error" in r]
+    for r in failed:
+        print(f"{source}: row {r['row']}: forward kinematics failed: {r['error']}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nvmp",
+        description="NVMP: a virtual 6-DOF motion platform (Moog 6DOF2000E by default).",
+        epilog=CONVENTIONS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--platform", metavar="FILE", help="platform TOML file (default: the built-in Moog 6DOF2000E)")
+    common.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = sub.add_parser(
+        "platform",
+        parents=[common],
+        help="print the platform geometry, limits, neutral and park poses",
+        description="Print the platform's joints (m), leg limits (m), DOF limits and poses.",
+        epilog=CONVENTIONS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.set_defaults(func=cmd_platform)
+
+    p = sub.add_parser(
+        "ik",
+        parents=[common],
+        help="poses in, leg lengths out (inverse kinematics)",
+        description="Read poses (CSV: roll, pitch, yaw in rad; heave, surge, sway in m; header optional) "
+        "and print the six leg lengths (m) per pose, flagging each leg that is out of range.",
+        epilog=CONVENTIONS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", nargs="?", default="-", metavar="FILE|-", help="CSV file of poses, or - for stdin")
+    p.add_argument("--strict", action="store_true", help="exit with status 1 if any pose is out of range")
+    p.set_defaults(func=cmd_ik)
+
+    p = sub.add_parser(
+        "fk",
+        parents=[common],
+        help="leg lengths in, poses out (forward kinematics)",
+        description="Read leg lengths (CSV: six lengths in m, legs A-F; header optional) and print the pose "
+        "(roll, pitch, yaw in rad; heave, surge, sway in m) per row by Newton-Raphson, each row warm-started "
+        "from the previous one. Rows that do not converge get an error line and exit status 1.",
+        epilog=CONVENTIONS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", nargs="?", default="-", metavar="FILE|-", help="CSV file of leg lengths, or - for stdin")
+    p.set_defaults(func=cmd_fk)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `nvmp` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, PlatformFileError) as exc:
+        print(f"nvmp: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
