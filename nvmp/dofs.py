@@ -14,9 +14,6 @@ DOF_UNITS: tuple[str, ...] = ("rad", "rad", "rad", "m", "m", "m")
 ROLL, PITCH, YAW, HEAVE, SURGE, SWAY = range(6)
 ANGLES = slice(0, 3)
 
-# The DOFs the paper's heuristic scales by (1 - dml) every cycle; heave is treated apart.
-HEURISTIC_SCALED = np.array([ROLL, PITCH, YAW, SURGE, SWAY])
-
 
 def as_dofs(values: object) -> np.ndarray:
     """Return `values` as a float64 array whose last axis holds the six DOFs."""

@@ -74,11 +74,15 @@ def clamp_dofs(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     to anything meaningful, so it is replaced by that DOF's neutral value rather than passed on.
     """
     dofs = as_dofs(dofs)
-    nan = np.isnan(dofs)
-    if nan.any():
-        dofs = np.where(nan, platform.neutral, dofs)
-    # minimum/maximum directly: np.clip's wrapper costs more than the work on one pose.
-    return np.minimum(np.maximum(dofs, platform.dof_min), platform.dof_max)
+    # One cheap pass (a sum is NaN iff some element is NaN or infinities cancel) spares the
+    # elementwise NaN test on the usual all-finite input.
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = dofs.sum()
+    if total != total:
+        dofs = np.where(np.isnan(dofs), platform.neutral, dofs)
+    # maximum/minimum directly: np.clip's wrapper costs more than the work on one pose.
+    out = np.maximum(dofs, platform.dof_min)
+    return np.minimum(out, platform.dof_max, out=out)
 
 
 def dof_violations(platform: Platform, dofs: np.ndarray) -> list[str]:

@@ -24,11 +24,13 @@ class ForwardKinematicsError(ValueError):
     """Forward kinematics found no trustworthy pose for some rows; `.result` has the details."""
 
     def __init__(self, result: kinematics.ForwardKinematics) -> None:
-        bad = np.argwhere(~np.atleast_1d(result.converged))
-        reasons = np.atleast_1d(result.reason)
-        first = ", ".join(f"row {int(i[0])}: {reasons[tuple(i)]}" for i in bad[:5])
-        more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
-        super().__init__(f"forward kinematics failed for {len(bad)} pose(s): {first}{more}")
+        if np.ndim(result.converged) == 0:
+            super().__init__(f"forward kinematics failed: {result.reason}")
+        else:
+            bad = np.argwhere(~result.converged)
+            first = ", ".join(f"row {tuple(int(k) for k in i)}: {result.reason[tuple(i)]}" for i in bad[:5])
+            more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
+            super().__init__(f"forward kinematics failed for {len(bad)} pose(s): {first}{more}")
         self.result = result
 
 
@@ -102,9 +104,11 @@ class Platform:
         """Leg vectors, lengths, directions and joint positions for poses (..., 6)."""
         return kinematics.inverse(self, dofs)
 
-    def forward(self, lengths: np.ndarray, guess: np.ndarray | None = None, tolerance: float = 1e-10) -> np.ndarray:
+    def forward(
+        self, lengths: np.ndarray, guess: np.ndarray | None = None, tolerance: float = 1e-10, max_iterations: int = 30
+    ) -> np.ndarray:
         """Pose(s) (..., 6) with the given leg lengths; raises ForwardKinematicsError if any fails."""
-        result = kinematics.forward(self, lengths, guess=guess, tolerance=tolerance)
+        result = kinematics.forward(self, lengths, guess=guess, tolerance=tolerance, max_iterations=max_iterations)
         if not np.all(result.converged):
             raise ForwardKinematicsError(result)
         return result.dofs

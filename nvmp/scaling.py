@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from nvmp.dofs import ANGLES, HEAVE, HEURISTIC_SCALED, as_dofs
+from nvmp.dofs import ANGLES, HEAVE, as_dofs
 from nvmp.kinematics import one_pose_lengths
 from nvmp.limits import LEG_TOLERANCE, clamp_dofs
 
@@ -116,37 +116,59 @@ def _margin(platform: Platform, lengths: np.ndarray) -> np.ndarray:
     return np.min(np.minimum(lengths - platform.leg_min, platform.leg_max - lengths), axis=-1)
 
 
+def _keep_factors(mlimit: float) -> list[float]:
+    """(1 - dml) of each cycle k = 1.. until dml reaches 1 (index 0 unused)."""
+    return [1.0] + [1.0 - min(mlimit * k, 1.0) for k in range(1, int(np.ceil(1.0 / mlimit)) + 1)]
+
+
+def _cumulative_keep(mlimit: float) -> np.ndarray:
+    """Motion kept after k cycles, multiplied in cycle order exactly as `_heuristic_one` does."""
+    out, factor = [], 1.0
+    for k, keep in enumerate(_keep_factors(mlimit)):
+        factor = factor * keep if k else 1.0
+        out.append(factor)
+    return np.array(out)
+
+
 def _heuristic(
     platform: Platform, dofs: np.ndarray, lengths: np.ndarray, mlimit: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's cycles on frames that are all violated: (scaled, cycles, factor kept)."""
-    dofs = dofs.copy()
-    n = dofs.shape[0]
-    cycles = np.zeros(n, dtype=np.int64)
-    factor = np.ones(n)
+    """The paper's cycles on frames that are all violated: (scaled, cycles, factor kept).
+
+    Works on a compacted array of the frames still illegal: each cycle scales them in place,
+    finished frames are written out once and dropped, so late cycles touch only a few rows.
+    """
+    out = np.empty_like(dofs)
+    cycles = np.empty(dofs.shape[0], dtype=np.int64)
+    work = dofs.copy()
+    rows = np.arange(dofs.shape[0])
     neutral_heave = platform.neutral[HEAVE]
-    active = np.arange(n)
-    short = np.any(lengths < platform.leg_min - LEG_TOLERANCE, axis=1)
-    last_cycle = int(np.ceil(1.0 / mlimit))  # dml reaches 1 here: the scaled DOFs become zero
-    for cycno in range(1, last_cycle + 1):
-        keep = 1.0 - min(mlimit * cycno, 1.0)
-        sub = dofs[active]
-        sub[:, HEURISTIC_SCALED] *= keep
-        sub[short, HEAVE] = neutral_heave + (sub[short, HEAVE] - neutral_heave) * keep
-        dofs[active] = sub
-        cycles[active] = cycno
-        factor[active] *= keep
-        lengths = platform.leg_lengths(sub)
+    lo = platform.leg_min - LEG_TOLERANCE
+    short = (lengths < lo).any(axis=1)
+    keeps = _keep_factors(mlimit)
+    for cycno in range(1, len(keeps)):
+        keep = keeps[cycno]
+        work[:, :HEAVE] *= keep  # roll, pitch, yaw
+        work[:, HEAVE + 1 :] *= keep  # surge, sway
+        if short.any():
+            work[short, HEAVE] = neutral_heave + (work[short, HEAVE] - neutral_heave) * keep
+        lengths = platform.leg_lengths(work)
         ok = _legal(platform, lengths)
-        active, lengths = active[~ok], lengths[~ok]
-        if active.size == 0:
-            return dofs, cycles, factor
-        short = np.any(lengths < platform.leg_min - LEG_TOLERANCE, axis=1)
-    # Only heave is left and it is still illegal (possible only on a platform whose heave range
-    # reaches beyond its legs): the neutral pose is legal by construction of every Platform.
-    dofs[active] = platform.neutral
-    factor[active] = 0.0
-    return dofs, cycles, factor
+        if ok.any():
+            out[rows[ok]] = work[ok]
+            cycles[rows[ok]] = cycno
+            pending = ~ok
+            work, rows, lengths = work[pending], rows[pending], lengths[pending]
+            if rows.size == 0:
+                break
+        short = (lengths < lo).any(axis=1)
+    # Frames still pending have only heave left and it is still illegal (possible only on a
+    # platform whose heave range reaches beyond its legs): the neutral pose is legal by construction.
+    out[rows] = platform.neutral
+    cycles[rows] = len(keeps) - 1
+    factor = _cumulative_keep(mlimit)[cycles]
+    factor[rows] = 0.0
+    return out, cycles, factor
 
 
 def heuristic_trace(platform: Platform, dofs: np.ndarray, mlimit: float = MLIMIT) -> np.ndarray:
@@ -180,8 +202,9 @@ def _heuristic_one(
         trace.append(dofs)
     cycles, factor = 0, 1.0
     if violated:
-        for cycno in range(1, int(np.ceil(1.0 / mlimit)) + 1):
-            keep = 1.0 - min(mlimit * cycno, 1.0)
+        keeps = _keep_factors(mlimit)
+        for cycno in range(1, len(keeps)):
+            keep = keeps[cycno]
             short = min(lengths) < lo
             heave = dofs[HEAVE]
             dofs = [v * keep for v in dofs]

@@ -1,8 +1,9 @@
 """The `nvmp` command line, run in-process (main) and once as a real console script."""
 
 import json
-import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,9 +100,9 @@ def test_help_explains_units_and_conventions(capsys):
 
 
 def test_console_script_installed():
-    exe = shutil.which("nvmp")
-    if exe is None:
-        pytest.skip("nvmp console script not on PATH (package not installed)")
+    # The console script sits next to the interpreter running the tests (the venv's bin/).
+    exe = Path(sys.executable).with_name("nvmp")
+    assert exe.exists(), f"{exe} missing: install the package (pip install -e .)"
     done = subprocess.run([exe, "ik", "-"], input="0,0,0,0,0,0\n", capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "0.739000" in done.stdout
 

@@ -238,7 +238,7 @@ def test_forward_reports_impossible_lengths():
     assert list(result.converged) == [False, False, True]
     assert np.isnan(result.dofs[0]).all() and result.reason[0] != ""
     assert result.reason[1] == "non-finite input"
-    with pytest.raises(ForwardKinematicsError, match="row 0"):
+    with pytest.raises(ForwardKinematicsError, match=r"row \(0,\)"):
         P.forward(impossible)
 
 
