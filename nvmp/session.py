@@ -1,0 +1,288 @@
+"""Trainee sessions and the per-tick simulation step, without any GUI or network.
+
+A `Session` is one browser tab's platform: what its inputs ask for (the target pose and the
+machine state that produces it), the settings of its panel (scaling on/off and method, colour
+coding, step size) and its motion state. `Simulation.step` advances every session by one frame
+in a handful of vectorised calls: targets -> velocity/acceleration limiter -> clamp + DOF
+scaling -> inverse kinematics -> scene transforms. The viser shell (nvmp/server.py) only
+forwards GUI events into sessions and the frame reports out to the browsers.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nvmp.demo_motion import demo_pose
+from nvmp.dofs import DOF_NAMES
+from nvmp.kinematics import positions
+from nvmp.limits import LEG_TOLERANCE
+from nvmp.motion import limit_step
+from nvmp.platform import Platform
+from nvmp.scaling import scale
+from nvmp.scene_pose import ScenePose, scene_pose
+
+# Machine states of the paper (keyboard, joystick, ride file) plus network and the built-in demo.
+MACHINE_STATES: tuple[str, ...] = ("keyboard", "demo", "joystick", "ride file", "network")
+SCALING_METHODS: tuple[str, ...] = ("heuristic", "exact")
+DEFAULT_STEP_M = 0.05
+DEFAULT_STEP_RAD = 0.05  # 2.9 deg: about the same fraction of the rotational range as 0.05 m of surge
+# "Proceed to neutral" and "Park" move at this fraction of the velocity limits: brisk, not violent.
+RETURN_SPEED = 0.5
+
+_ids = itertools.count(1)
+
+
+@dataclass
+class FrameReport:
+    """What one frame did for one session (read by the GUI and the tests)."""
+
+    commanded: np.ndarray  # (6,) limiter output, clamped to the software limits
+    dofs: np.ndarray  # (6,) pose displayed (scaled if scaling is on)
+    lengths: np.ndarray  # (6,) leg lengths of the displayed pose
+    input_lengths: np.ndarray  # (6,) leg lengths of the commanded pose, before scaling
+    out_of_range: np.ndarray  # (6,) bool: legs out of range before scaling (drawn red)
+    violated: bool  # the commanded pose had a leg out of range
+    cycles: int
+    dml: float
+    excess: bool
+    factor: float
+    danger: bool  # colour coding on and a leg is (or had to be scaled) out of range
+    moved: bool  # the displayed pose differs from the previous frame's
+
+
+@dataclass
+class Session:
+    """One trainee's platform and panel settings. GUI callbacks mutate it under `lock`."""
+
+    platform: Platform
+    id: int = field(default_factory=lambda: next(_ids))
+    machine_state: str = "keyboard"
+    scaling: bool = True
+    method: str = "heuristic"
+    color_coding: bool = True
+    step_m: float = DEFAULT_STEP_M
+    step_rad: float = DEFAULT_STEP_RAD
+    demo_phase: float = 0.0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __post_init__(self) -> None:
+        # A new trainee's platform starts settled and rises to neutral, as the hardware does.
+        self.pose = self.platform.park.copy()
+        self.velocity = np.zeros(6)
+        self.target = self.platform.neutral.copy()  # what the keyboard inputs ask for
+        self.speed = RETURN_SPEED
+        self.mode = "rising"
+        self.last: FrameReport | None = None
+        self.sim_time = 0.0  # seconds of simulation this session has run
+
+    # ---- park and neutral ------------------------------------------------------------------
+    # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
+    # platform only ever goes there by pure heave from neutral, the way the hardware settles:
+    #   normal --Park--> to_park (to neutral, full pipeline) --> settling (pure heave down) --> parked
+    #   parked/settling --any input--> rising (pure heave up to neutral) --> normal
+    # Pure heave between park and neutral is legal by construction of the geometry, and on that
+    # stretch clamping and scaling are bypassed (they would lift heave to the software minimum).
+    PARK_MODES = ("rising", "settling", "parked")
+
+    def _leave_park(self) -> None:
+        if self.mode in ("settling", "parked"):
+            self.mode = "rising"
+            self.speed = RETURN_SPEED
+        elif self.mode == "to_park":
+            self.mode = "normal"
+
+    def advance(self) -> None:
+        """Move on to the next phase of a park/rise once the current one has arrived."""
+        arrived = np.array_equal(self.pose, self.current_target()) and not self.velocity.any()
+        if not arrived:
+            return
+        if self.mode == "to_park":
+            self.mode = "settling"
+        elif self.mode == "settling":
+            self.mode = "parked"
+        elif self.mode == "rising":
+            self.mode = "normal"
+            self.speed = RETURN_SPEED if np.array_equal(self.target, self.platform.neutral) else 1.0
+
+    @property
+    def bypass_limits(self) -> bool:
+        """True on the pure-heave stretch between park and neutral (see the note above)."""
+        return self.mode in self.PARK_MODES
+
+    # ---- inputs (called from GUI callbacks) ------------------------------------------------
+    def _set_target(self, target: np.ndarray, speed: float = 1.0) -> None:
+        self.target = np.clip(target, self.platform.dof_min, self.platform.dof_max)
+        self.speed = speed
+        self._leave_park()
+
+    def _take_over(self) -> None:
+        """Keyboard input while another machine state drives: continue from where it is."""
+        if self.machine_state != "keyboard":
+            self.machine_state = "keyboard"
+            self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+
+    def press(self, dof: int, direction: int) -> None:
+        """A hotkey: one step of the DOF, positive (lower case) or negative (Shift)."""
+        with self.lock:
+            self._take_over()
+            step = self.step_rad if dof < 3 else self.step_m
+            target = self.target.copy()
+            target[dof] += direction * step
+            self._set_target(target)
+
+    def set_dof(self, dof: int, value: float) -> None:
+        """A slider or number box moved: the DOF's new input value."""
+        with self.lock:
+            if not np.isfinite(value):
+                return
+            self._take_over()
+            target = self.target.copy()
+            target[dof] = value
+            self._set_target(target)
+
+    def proceed_to_neutral(self) -> None:
+        with self.lock:
+            self.machine_state = "keyboard"
+            self._set_target(self.platform.neutral, RETURN_SPEED)
+
+    def park(self) -> None:
+        with self.lock:
+            self.machine_state = "keyboard"
+            self.target = self.platform.neutral.copy()
+            if self.mode == "rising":
+                self.mode = "settling"
+            elif self.mode not in ("settling", "parked"):
+                self.mode = "to_park"
+            self.speed = RETURN_SPEED
+
+    def set_machine_state(self, state: str) -> None:
+        if state not in MACHINE_STATES:
+            raise ValueError(f"unknown machine state {state!r}")
+        with self.lock:
+            self.machine_state = state
+            if state == "keyboard":
+                # Hold where the platform is; it never jumps on a switch.
+                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            self.speed = 1.0
+            self._leave_park()
+
+    def set_scaling(self, on: bool, method: str | None = None) -> None:
+        with self.lock:
+            if method is not None:
+                if method not in SCALING_METHODS:
+                    raise ValueError(f"unknown scaling method {method!r}")
+                self.method = method
+            self.scaling = bool(on)
+
+    def current_target(self) -> np.ndarray:
+        """The pose the platform is heading for now: park/rise phases first, then the machine state."""
+        if self.mode in ("rising", "to_park"):
+            return self.platform.neutral
+        if self.mode in ("settling", "parked"):
+            return self.platform.park
+        if self.machine_state == "demo":
+            return demo_pose(self.platform, self.sim_time, self.demo_phase)
+        return self.target
+
+
+def dof_step_label(dof: int) -> str:
+    return f"{DOF_NAMES[dof]} ({'rad' if dof < 3 else 'm'})"
+
+
+@dataclass
+class StepResult:
+    """Per-session reports and the batch of scene transforms of one tick (same order)."""
+
+    sessions: list[Session]
+    reports: list[FrameReport]
+    scene: ScenePose | None
+
+
+class Simulation:
+    """All sessions of one server on one platform; `step` advances them all by one frame."""
+
+    def __init__(self, platform: Platform, rate_hz: float = 60.0) -> None:
+        self.platform = platform
+        self.dt = 1.0 / rate_hz
+        self._sessions: dict[int, Session] = {}
+        self._lock = threading.Lock()
+
+    def add(self, session: Session | None = None) -> Session:
+        session = session or Session(self.platform)
+        with self._lock:
+            self._sessions[session.id] = session
+        return session
+
+    def remove(self, session_id: int) -> None:
+        with self._lock:
+            self._sessions.pop(session_id, None)
+
+    @property
+    def sessions(self) -> list[Session]:
+        with self._lock:
+            return list(self._sessions.values())
+
+    def step(self) -> StepResult:
+        sessions = self.sessions
+        if not sessions:
+            return StepResult([], [], None)
+        p = self.platform
+        n = len(sessions)
+        pose = np.empty((n, 6))
+        velocity = np.empty((n, 6))
+        target = np.empty((n, 6))
+        speed = np.empty((n, 1))
+        bypass = np.zeros(n, dtype=bool)
+        for i, s in enumerate(sessions):
+            with s.lock:
+                s.sim_time += self.dt
+                pose[i], velocity[i], target[i], speed[i] = s.pose, s.velocity, s.current_target(), s.speed
+                bypass[i] = s.bypass_limits
+        new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
+        commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
+        shown = commanded.copy()
+        reports_scaling = {}
+        for method in SCALING_METHODS:
+            idx = [i for i, s in enumerate(sessions) if s.scaling and s.method == method and not bypass[i]]
+            if idx:
+                result = scale(p, commanded[idx], method=method)
+                shown[idx] = result.dofs
+                reports_scaling.update({i: (result, k) for k, i in enumerate(idx)})
+        input_lengths = p.leg_lengths(commanded)
+        ik = p.inverse(shown)
+        out_of_range = (input_lengths < p.leg_min - LEG_TOLERANCE) | (input_lengths > p.leg_max + LEG_TOLERANCE)
+        transforms = scene_pose(ik, positions(p, shown))
+        reports = []
+        for i, s in enumerate(sessions):
+            violated = bool(out_of_range[i].any())
+            if i in reports_scaling:
+                result, k = reports_scaling[i]
+                cycles, dml = int(result.cycles[k]), float(result.dml[k])
+                excess, factor = bool(result.excess[k]), float(result.factor[k])
+            else:
+                cycles, dml, excess, factor = 0, 0.0, False, 1.0
+            moved = s.last is None or not np.array_equal(s.last.dofs, shown[i])
+            report = FrameReport(
+                commanded=commanded[i],
+                dofs=shown[i],
+                lengths=ik.lengths[i],
+                input_lengths=input_lengths[i],
+                out_of_range=out_of_range[i],
+                violated=violated,
+                cycles=cycles,
+                dml=dml,
+                excess=excess,
+                factor=factor,
+                danger=s.color_coding and violated,
+                moved=moved,
+            )
+            with s.lock:
+                s.pose, s.velocity = new_pose[i], new_velocity[i]
+                s.last = report
+                s.advance()
+            reports.append(report)
+        return StepResult(sessions, reports, transforms)

@@ -1,0 +1,194 @@
+"""Session logic of the simulator, without a browser: inputs, limits, scaling, colour state."""
+
+import numpy as np
+import pytest
+
+from nvmp import Platform
+from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE
+from nvmp.session import DEFAULT_STEP_M, DEFAULT_STEP_RAD, Session, Simulation
+
+P = Platform.default()
+DT = 1 / 60
+
+
+def settle(sim, frames=600):
+    reports = []
+    for _ in range(frames):
+        reports.append(sim.step().reports)
+    return reports
+
+
+def sim_with(n=1):
+    sim = Simulation(P)
+    sessions = [sim.add() for _ in range(n)]
+    return sim, sessions
+
+
+def test_new_session_rises_from_park_to_neutral_within_limits():
+    sim, (s,) = sim_with()
+    reports = settle(sim, 300)
+    heave = np.array([r[0].dofs[HEAVE] for r in reports])
+    assert heave[0] == pytest.approx(0.0, abs=0.01) and heave[-1] == pytest.approx(0.2286, abs=1e-9)
+    v = np.diff(np.r_[0.0, heave]) / DT
+    assert np.abs(v).max() <= 0.5 * P.velocity_max[HEAVE] + 1e-9  # returns move at half speed
+    a = np.diff(v) / DT
+    assert a.max() <= P.acceleration_max[HEAVE] + 1e-6 and a.min() >= P.acceleration_min[HEAVE] - 1e-6
+    assert not reports[-1][0].moved
+
+
+def test_hotkeys_step_each_dof_and_shift_steps_back():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.press(PITCH, +1)
+    settle(sim, 120)
+    assert s.last.dofs[PITCH] == pytest.approx(DEFAULT_STEP_RAD)
+    s.press(SURGE, -1)
+    s.press(SURGE, -1)
+    settle(sim, 120)
+    assert s.last.dofs[SURGE] == pytest.approx(-2 * DEFAULT_STEP_M)
+    s.step_m = 0.01
+    s.press(HEAVE, +1)
+    settle(sim, 60)
+    assert s.last.dofs[HEAVE] == pytest.approx(0.2386)
+
+
+def test_targets_are_clamped_to_the_software_limits():
+    sim, (s,) = sim_with()
+    for _ in range(20):
+        s.press(ROLL, +1)
+    assert s.target[ROLL] == pytest.approx(P.dof_max[ROLL])
+    s.set_dof(ROLL, float("nan"))  # ignored
+    assert s.target[ROLL] == pytest.approx(P.dof_max[ROLL])
+
+
+def test_every_move_respects_velocity_and_acceleration_limits():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.set_dof(ROLL, 0.3)
+    s.set_dof(SURGE, -0.2)
+    poses = np.array([r[0].commanded for r in settle(sim, 240)])
+    v = np.diff(poses, axis=0) / DT
+    a = np.diff(v, axis=0) / DT
+    assert np.all(v <= P.velocity_max + 1e-9) and np.all(v >= P.velocity_min - 1e-9)
+    assert np.all(a <= P.acceleration_max + 1e-6) and np.all(a >= P.acceleration_min - 1e-6)
+    assert poses[-1][ROLL] == pytest.approx(0.3) and poses[-1][SURGE] == pytest.approx(-0.2)
+
+
+def test_park_and_neutral_move_smoothly():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.park()
+    poses = np.array([r[0].dofs for r in settle(sim, 240)])
+    assert np.abs(np.diff(poses[:, HEAVE])).max() <= 0.3 * DT + 1e-12
+    np.testing.assert_allclose(poses[-1], P.park, atol=1e-9)
+    s.proceed_to_neutral()
+    settle(sim, 240)
+    np.testing.assert_allclose(s.last.dofs, P.neutral, atol=1e-9)
+
+
+def test_scaling_on_keeps_legs_legal_and_warns():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.set_dof(SURGE, 0.25)  # beyond the 0.198 m pure reach
+    settle(sim, 120)
+    r = s.last
+    assert r.violated and r.danger and r.cycles == 7 and r.dml == pytest.approx(0.07)
+    assert P.is_legal(r.dofs) and r.dofs[SURGE] < 0.2
+    assert list(r.out_of_range) == [False, False, True, True, False, False]  # legs C and D
+
+
+def test_scaling_off_shows_the_illegal_pose_and_colour_coding_can_be_off():
+    sim, (s,) = sim_with()
+    s.set_scaling(False)
+    settle(sim, 200)
+    s.set_dof(SURGE, 0.25)
+    settle(sim, 120)
+    r = s.last
+    assert r.dofs[SURGE] == pytest.approx(0.25) and not P.is_legal(r.dofs)
+    assert r.danger and r.out_of_range[2] and r.lengths[2] > P.leg_max
+    s.color_coding = False
+    settle(sim, 1)
+    assert not s.last.danger
+
+
+def test_exact_method_keeps_more_motion():
+    sim, (a, b) = sim_with(2)
+    b.set_scaling(True, "exact")
+    settle(sim, 200)
+    for s in (a, b):
+        s.set_dof(SURGE, 0.25)
+    settle(sim, 120)
+    assert b.last.dofs[SURGE] > a.last.dofs[SURGE] and P.is_legal(b.last.dofs)
+    with pytest.raises(ValueError):
+        b.set_scaling(True, "magic")
+
+
+def test_sessions_are_independent():
+    sim, sessions = sim_with(3)
+    settle(sim, 200)
+    sessions[1].press(PITCH, +1)
+    settle(sim, 120)
+    assert sessions[1].last.dofs[PITCH] == pytest.approx(DEFAULT_STEP_RAD)
+    assert sessions[0].last.dofs[PITCH] == 0 and sessions[2].last.dofs[PITCH] == 0
+    sim.remove(sessions[0].id)
+    assert len(sim.step().sessions) == 2
+
+
+def test_switching_machine_state_never_jumps():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.set_machine_state("demo")
+    poses = [r[0].commanded for r in settle(sim, 600)]
+    s.set_machine_state("keyboard")  # holds where it is
+    poses += [r[0].commanded for r in settle(sim, 60)]
+    steps = np.abs(np.diff(np.array(poses), axis=0))
+    assert np.all(steps <= np.maximum(np.abs(P.velocity_min), P.velocity_max) * DT + 1e-9)
+    assert np.ptp(np.array(poses[:600]), axis=0).max() > 0.02  # the demo did move
+    with pytest.raises(ValueError):
+        s.set_machine_state("teleport")
+
+
+def test_a_keypress_during_demo_takes_over_from_the_current_pose():
+    sim, (s,) = sim_with()
+    s.set_machine_state("demo")
+    settle(sim, 300)
+    before = s.pose.copy()
+    s.press(ROLL, +1)
+    assert s.machine_state == "keyboard"
+    assert s.target[ROLL] == pytest.approx(min(before[ROLL] + DEFAULT_STEP_RAD, P.dof_max[ROLL]))
+
+
+def test_one_vectorised_step_equals_stepping_sessions_alone():
+    sim, sessions = sim_with(4)
+    alone = []
+    for k, s in enumerate(sessions):
+        s.set_dof(ROLL, 0.1 * k - 0.15)
+        solo = Simulation(P)
+        twin = solo.add(Session(P))
+        twin.set_dof(ROLL, 0.1 * k - 0.15)
+        alone.append((solo, twin))
+    settle(sim, 90)
+    for s, (solo, twin) in zip(sessions, alone, strict=True):
+        settle(solo, 90)
+        np.testing.assert_allclose(s.last.dofs, twin.last.dofs, atol=1e-12)
+
+
+def test_park_goes_via_neutral_then_settles_by_pure_heave_and_rises_on_input():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.set_dof(ROLL, 0.2)
+    settle(sim, 120)
+    s.park()
+    poses = np.array([r[0].dofs for r in settle(sim, 400)])
+    below_range = poses[:, HEAVE] < P.dof_min[HEAVE]
+    assert below_range.any() and s.mode == "parked"
+    # below the heave software range the pose is pure heave: nothing else moves there
+    np.testing.assert_allclose(np.delete(poses[below_range], HEAVE, axis=1), 0.0, atol=1e-12)
+    assert P.is_legal(poses).all()
+    np.testing.assert_allclose(poses[-1], P.park, atol=1e-12)
+    s.press(SURGE, +1)  # a key while parked: rise to neutral first, then the step
+    assert s.mode == "rising"
+    poses = np.array([r[0].dofs for r in settle(sim, 300)])
+    risen = poses[:, HEAVE] < P.neutral[HEAVE] - 1e-9
+    np.testing.assert_allclose(poses[risen][:, SURGE], 0.0, atol=1e-12)
+    assert s.mode == "normal" and s.last.dofs[SURGE] == pytest.approx(DEFAULT_STEP_M)
