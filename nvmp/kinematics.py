@@ -156,9 +156,12 @@ def leg_lengths(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     out = np.empty((6, flat.shape[0]))
     for start in range(0, flat.shape[0], _CHUNK):
         chunk = flat[start : start + _CHUNK]
-        legs = m @ _pose_features(chunk)  # (18, n)
+        legs = (m @ _pose_features(chunk)).reshape(6, 3, -1)  # leg, component, pose
         legs *= legs
-        np.sqrt(legs.reshape(6, 3, -1).sum(axis=1), out=out[:, start : start + chunk.shape[0]])
+        squared = out[:, start : start + chunk.shape[0]]
+        np.add(legs[:, 0], legs[:, 1], out=squared)
+        squared += legs[:, 2]
+        np.sqrt(squared, out=squared)
     return out.T.reshape(dofs.shape)
 
 

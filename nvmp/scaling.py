@@ -39,6 +39,10 @@ MLIMIT = 0.01
 # agrees with the paper. Frames over budget are still scaled until legal (safety first); they
 # are only flagged "excess".
 CYCLE_BUDGET = 60
+# Poses per batched IK call the heuristic aims for when it evaluates runs of cycles.
+_RUN_POSES = 2048
+# Below this many violated frames the heuristic runs frame by frame on floats (see scale()).
+_SCALAR_BELOW = 8
 # Exact method: s is found to within this (dimensionless) tolerance.
 EXACT_TOLERANCE = 1e-6
 
@@ -91,7 +95,13 @@ def scale(
     idx = np.flatnonzero(violated)
     if idx.size:
         out = clamped_dofs.copy()
-        if method == "heuristic":
+        if method == "heuristic" and idx.size <= _SCALAR_BELOW:
+            # A few violated frames (the 60 Hz loop's case): per-frame float cycles are cheaper
+            # than paying numpy's per-call overhead on tiny arrays for every cycle.
+            for i in idx:
+                one = _heuristic_one(platform, clamped_dofs[i].tolist(), mlimit, cycle_budget)
+                out[i], cycles[i], factor[i] = one.dofs, one.cycles, one.factor
+        elif method == "heuristic":
             out[idx], cycles[idx], factor[idx] = _heuristic(platform, clamped_dofs[idx], lengths[idx], mlimit)
         else:
             out[idx], factor[idx] = _exact(platform, clamped_dofs[idx], tolerance)
@@ -116,18 +126,26 @@ def _margin(platform: Platform, lengths: np.ndarray) -> np.ndarray:
     return np.min(np.minimum(lengths - platform.leg_min, platform.leg_max - lengths), axis=-1)
 
 
-def _keep_factors(mlimit: float) -> list[float]:
-    """(1 - dml) of each cycle k = 1.. until dml reaches 1 (index 0 unused)."""
-    return [1.0] + [1.0 - min(mlimit * k, 1.0) for k in range(1, int(np.ceil(1.0 / mlimit)) + 1)]
+def _keep_factors(mlimit: float) -> np.ndarray:
+    """(1 - dml) of each cycle k = 1.. until dml reaches 1; index 0 is 1 (no cycle)."""
+    last = int(np.ceil(1.0 / mlimit))
+    return np.array([1.0] + [1.0 - min(mlimit * k, 1.0) for k in range(1, last + 1)])
 
 
-def _cumulative_keep(mlimit: float) -> np.ndarray:
-    """Motion kept after k cycles, multiplied in cycle order exactly as `_heuristic_one` does."""
-    out, factor = [], 1.0
-    for k, keep in enumerate(_keep_factors(mlimit)):
-        factor = factor * keep if k else 1.0
-        out.append(factor)
-    return np.array(out)
+def _cumulative_keep(keeps: np.ndarray) -> np.ndarray:
+    """Motion kept after k cycles: keep_1 * keep_2 * ... * keep_k, multiplied in cycle order."""
+    return np.multiply.accumulate(keeps)
+
+
+# Both implementations below compute a frame after k cycles the same way, so they agree to the
+# bit: roll, pitch, yaw, surge, sway = clamped value * cum[k] (the product of the cycles' factors,
+# which is what "each cycle on the previous cycle's value" multiplies up to); heave = neutral +
+# (clamped heave - neutral) * H, where H multiplies in the factor of each cycle that began with a
+# leg short, in cycle order (heave unchanged while no cycle did).
+
+
+def _heave(neutral: float | np.ndarray, h0: float | np.ndarray, pulled: float | np.ndarray) -> float | np.ndarray:
+    return np.where(pulled == 1.0, h0, neutral + (h0 - neutral) * pulled)
 
 
 def _heuristic(
@@ -135,39 +153,79 @@ def _heuristic(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's cycles on frames that are all violated: (scaled, cycles, factor kept).
 
-    Works on a compacted array of the frames still illegal: each cycle scales them in place,
-    finished frames are written out once and dropped, so late cycles touch only a few rows.
+    Rather than one numpy pass per cycle (hundreds of tiny calls for a deep violation), it
+    evaluates a run of the next K cycles of every pending frame in one batched IK call, assuming
+    each frame's "a leg is short" state holds through the run; the first legal cycle of the run is
+    accepted only if that assumption held up to it, otherwise the frame resumes from the last
+    cycle computed correctly. K is about _RUN_POSES / pending frames: one cycle per round for a
+    long ride, dozens for the few frames of one 60 Hz tick.
     """
-    out = np.empty_like(dofs)
-    cycles = np.empty(dofs.shape[0], dtype=np.int64)
-    work = dofs.copy()
-    rows = np.arange(dofs.shape[0])
-    neutral_heave = platform.neutral[HEAVE]
-    lo = platform.leg_min - LEG_TOLERANCE
-    short = (lengths < lo).any(axis=1)
     keeps = _keep_factors(mlimit)
-    for cycno in range(1, len(keeps)):
-        keep = keeps[cycno]
-        work[:, :HEAVE] *= keep  # roll, pitch, yaw
-        work[:, HEAVE + 1 :] *= keep  # surge, sway
-        if short.any():
-            work[short, HEAVE] = neutral_heave + (work[short, HEAVE] - neutral_heave) * keep
-        lengths = platform.leg_lengths(work)
-        ok = _legal(platform, lengths)
-        if ok.any():
-            out[rows[ok]] = work[ok]
-            cycles[rows[ok]] = cycno
-            pending = ~ok
-            work, rows, lengths = work[pending], rows[pending], lengths[pending]
-            if rows.size == 0:
-                break
-        short = (lengths < lo).any(axis=1)
-    # Frames still pending have only heave left and it is still illegal (possible only on a
-    # platform whose heave range reaches beyond its legs): the neutral pose is legal by construction.
-    out[rows] = platform.neutral
-    cycles[rows] = len(keeps) - 1
-    factor = _cumulative_keep(mlimit)[cycles]
-    factor[rows] = 0.0
+    cum = _cumulative_keep(keeps)
+    last = len(keeps) - 1
+    nh = platform.neutral[HEAVE]
+    lo = platform.leg_min - LEG_TOLERANCE
+    m = dofs.shape[0]
+    out = np.empty_like(dofs)
+    cycles = np.full(m, -1, dtype=np.int64)
+    # State of the pending frames, kept compacted: row in the output, clamped pose, cycles done,
+    # heave factor H, and whether a leg is short in the current state.
+    rows = np.arange(m)
+    v0 = dofs
+    c = np.zeros(m, dtype=np.int64)
+    pulled = np.ones(m)
+    short = (lengths < lo).any(axis=1)
+    while rows.size:
+        # Long runs when few frames are pending (numpy's per-call overhead dominates), single
+        # cycles when many are (every pose evaluated beyond a frame's answer is wasted work).
+        run = int(np.clip(_RUN_POSES // rows.size, 1, 64))
+        cyc = c[:, None] + np.arange(1, run + 1)  # (p, run) cycle numbers of the candidates
+        valid = cyc <= last
+        np.minimum(cyc, last, out=cyc)
+        factors = np.where(short[:, None] & valid, keeps[cyc], 1.0)
+        factors[:, 0] *= pulled
+        h = np.multiply.accumulate(factors, axis=1)
+        cand = v0[:, None, :] * cum[cyc][..., None]
+        cand[..., HEAVE] = _heave(nh, v0[:, None, HEAVE], h)
+        cand_lengths = platform.leg_lengths(cand)
+        legal = _legal(platform, cand_lengths) & valid
+        if run == 1:
+            prefix = valid[:, 0].astype(np.int64)
+            cand_short = (cand_lengths < lo).any(axis=2)
+        else:
+            # Candidate j (1-based) is computed correctly while candidates 1..j-1 kept the run's
+            # short state; the valid prefix is those plus the first one that changed it.
+            cand_short = (cand_lengths < lo).any(axis=2)
+            changed = cand_short[:, :-1] != short[:, None]
+            prefix = np.where(changed.any(axis=1), np.argmax(changed, axis=1) + 1, run)
+            prefix = np.minimum(prefix, valid.sum(axis=1))
+        first_legal = np.where(legal.any(axis=1), np.argmax(legal, axis=1) + 1, run + 1)
+        done = first_legal <= prefix
+        if done.any():
+            idx = np.flatnonzero(done)
+            pick = first_legal[idx] - 1
+            out[rows[idx]] = cand[idx, pick]
+            cycles[rows[idx]] = cyc[idx, pick]
+        # The rest resume from their last correctly computed (still illegal) candidate; those
+        # already at the last cycle have only heave left, still illegal (possible only on a
+        # platform whose heave range reaches beyond its legs): they get the neutral pose below.
+        rest = ~done
+        j = prefix - 1
+        rest &= cyc[np.arange(len(rows)), j] < last
+        idx = np.flatnonzero(rest)
+        j = j[idx]
+        c = cyc[idx, j]
+        pulled = h[idx, j]
+        short = cand_short[idx, j]
+        v0 = v0[idx]
+        if len(idx) < len(rows) - len(np.flatnonzero(done)):
+            exhausted = np.setdiff1d(rows[~done], rows[idx], assume_unique=True)
+            out[exhausted] = platform.neutral
+        rows = rows[idx]
+    failed = cycles < 0
+    cycles[failed] = last
+    factor = cum[cycles]
+    factor[failed] = 0.0
     return out, cycles, factor
 
 
@@ -202,14 +260,15 @@ def _heuristic_one(
         trace.append(dofs)
     cycles, factor = 0, 1.0
     if violated:
-        keeps = _keep_factors(mlimit)
+        keeps = _keep_factors(mlimit).tolist()
+        cum = _cumulative_keep(np.array(keeps)).tolist()
+        start, nh, pulled = dofs, neutral[HEAVE], 1.0
         for cycno in range(1, len(keeps)):
-            keep = keeps[cycno]
-            short = min(lengths) < lo
-            heave = dofs[HEAVE]
-            dofs = [v * keep for v in dofs]
-            dofs[HEAVE] = neutral[HEAVE] + (heave - neutral[HEAVE]) * keep if short else heave
-            cycles, factor = cycno, factor * keep
+            if min(lengths) < lo:
+                pulled = pulled * keeps[cycno]
+            dofs = [v * cum[cycno] for v in start]
+            dofs[HEAVE] = start[HEAVE] if pulled == 1.0 else nh + (start[HEAVE] - nh) * pulled
+            cycles, factor = cycno, cum[cycno]
             if trace is not None:
                 trace.append(dofs)
             lengths = one_pose_lengths(platform, dofs)

@@ -87,8 +87,9 @@ def test_beyond_limits_heuristic_and_exact_end_legal_and_exact_keeps_more(q):
 
 
 @settings(max_examples=100)
-@given(arrays(np.float64, (5, 6), elements=st.floats(-2, 2)))
+@given(arrays(np.float64, (12, 6), elements=st.floats(-2, 2)))
 def test_batch_and_single_pose_results_identical(u):
+    # 12 frames mostly beyond the legs: the vectorised path (not the few-frames float path).
     batch = P.neutral + u * (P.dof_max - P.dof_min) / 2
     together = scale(P, batch)
     for i in range(len(batch)):
@@ -180,3 +181,14 @@ def test_bad_arguments():
         scale(P, P.neutral, mlimit=0)
     with pytest.raises(ValueError, match="last axis of 6"):
         scale(P, [1, 2, 3])
+
+
+@settings(max_examples=100)
+@given(arrays(np.float64, (3, 6), elements=st.floats(-2, 2)))
+def test_few_frames_float_path_matches_single_poses(u):
+    batch = P.neutral + u * (P.dof_max - P.dof_min) / 2
+    together = scale(P, batch)
+    for i in range(len(batch)):
+        alone = scale(P, batch[i])
+        np.testing.assert_array_equal(alone.dofs, together.dofs[i])
+        assert alone.cycles == together.cycles[i] and alone.factor == together.factor[i]
