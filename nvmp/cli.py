@@ -164,6 +164,27 @@ def cmd_fk(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from nvmp.server import ServeError, serve
+
+    platform = _platform(args)
+    try:
+        return serve(platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file)
+    except ServeError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def cmd_meshes(args: argparse.Namespace) -> int:
+    from nvmp.meshes import slug, write_meshes
+    from nvmp.server import MESH_ROOT
+
+    platform = _platform(args)
+    out = Path(args.out) if args.out else MESH_ROOT / slug(platform.name)
+    for path in write_meshes(platform, out):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nvmp",
@@ -211,6 +232,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("file", nargs="?", default="-", metavar="FILE|-", help="CSV file of leg lengths, or - for stdin")
     p.set_defaults(func=cmd_fk)
+
+    p = sub.add_parser(
+        "serve",
+        parents=[common],
+        help="start the browser simulator: one independent platform per browser tab",
+        description="Start the NVMP simulator. Every browser tab that opens the printed URL is one trainee "
+        "with his own platform, simulated at 60 Hz. Binds loopback only unless --host says otherwise "
+        "(use --host 0.0.0.0 for a classroom LAN).",
+        epilog=CONVENTIONS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080); a busy port is an error")
+    p.add_argument("--demo", action="store_true", help="start every new tab in the built-in demo motion")
+    p.add_argument("--stats-file", type=Path, help="rewrite loop statistics (JSON) to this file every second")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser(
+        "meshes",
+        parents=[common],
+        help="rebuild the platform's 3D model (GLB files) from its geometry",
+        description="Build the 3D model of the platform (base, braces, cylinders, pistons, flying frame, "
+        "cabin, model computer) with trimesh and write GLB files, by default into meshes/<platform>/.",
+    )
+    p.add_argument("--out", help="output folder (default meshes/<platform name>)")
+    p.set_defaults(func=cmd_meshes)
     return parser
 
 

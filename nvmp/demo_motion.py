@@ -2,8 +2,8 @@
 
 It keeps an idle simulator moving (the "demo" machine state) and gives the load benchmark 30
 independently moving platforms. Each DOF is a sum of three sines with incommensurate periods
-(7-31 s), so the motion never visibly repeats; amplitudes reach ~90 % of each DOF's software
-range, which combined sometimes pushes legs out of range and gives DOF scaling work to do.
+(7-31 s), so the motion never visibly repeats; amplitudes reach ~75 % of each DOF's software
+range, which combined now and then pushes legs out of range and gives DOF scaling work to do.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def demo_pose(platform: Platform, t: np.ndarray | float, phase: float = 0.0) -> 
     half = (platform.dof_max - platform.dof_min) / 2
     # Start every DOF at zero phase offset from neutral: sin(0) = 0 at t = 0.
     wave = np.sum(_WEIGHTS * np.sin(2 * np.pi * t / _PERIODS), axis=-1)
-    pose = centre + 0.9 * half * wave
+    pose = centre + 0.75 * half * wave
     # Heave oscillates about neutral rather than the middle of its range.
     pose[..., 3] += platform.neutral[3] - centre[3]
     return np.clip(pose, platform.dof_min, platform.dof_max)

@@ -42,8 +42,10 @@ if TYPE_CHECKING:
     from nvmp.platform import Platform
 
 # Bump when the geometry code changes: stored files with an older version are rebuilt.
-MESH_VERSION = 1
+MESH_VERSION = 2
 PARTS = ("base", "base_joints", "frame", "top_joints", "cabin", "computer")
+# Parts that move together, as single multi-mesh GLBs: the flying frame with and without cabin.
+GROUPS = {"platform": ("frame", "top_joints"), "platform_cabin": ("frame", "top_joints", "cabin")}
 UNIT_CYLINDER = "unit_cylinder"
 MANIFEST = "manifest.json"
 MESH_ROOT = Path(__file__).resolve().parent.parent / "meshes"
@@ -715,35 +717,48 @@ def _pad4(data: bytes, fill: bytes) -> bytes:
 
 
 def glb_bytes(mesh: trimesh.Trimesh) -> bytes:
-    """The mesh as binary glTF, with its normals, vertex colours and material.
+    """The mesh as binary glTF, with its normals, vertex colours and material."""
+    return glb_scene_bytes([mesh])
 
-    trimesh writes no material for vertex-coloured meshes, so one is added: base colour white
-    (the vertex colours carry the colour), metalness and roughness from mesh.metadata["material"].
+
+def glb_scene_bytes(meshes: list[trimesh.Trimesh]) -> bytes:
+    """Several meshes as ONE binary glTF (one glTF mesh each, each with its own material).
+
+    trimesh writes no material for vertex-coloured meshes, so one is added per mesh: base colour
+    white (the vertex colours carry the colour), metalness and roughness from
+    mesh.metadata["material"]. The scene uses one such file for the whole flying frame, so one
+    batched-GLB update moves frame, joints and cabin together.
     """
-    material = dict(mesh.metadata.get("material", PAINT))
-    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    cached = mesh._cache.cache.get("vertex_normals")  # ours; mesh.copy() would drop them
-    normals = cached if cached is not None and len(cached) == len(vertices) else _vertex_normals(vertices, faces)
-    colors = mesh.visual.vertex_colors if mesh.visual.kind in ("vertex", "face") else None
-    plain = trimesh.Trimesh(vertices, faces, vertex_normals=normals, vertex_colors=colors, process=False)
-    data = plain.export(file_type="glb", include_normals=True)
+    scene = trimesh.Scene()
+    materials = []
+    for i, mesh in enumerate(meshes):
+        material = dict(mesh.metadata.get("material", PAINT))
+        vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        cached = mesh._cache.cache.get("vertex_normals")  # ours; mesh.copy() would drop them
+        normals = cached if cached is not None and len(cached) == len(vertices) else _vertex_normals(vertices, faces)
+        colors = mesh.visual.vertex_colors if mesh.visual.kind in ("vertex", "face") else None
+        plain = trimesh.Trimesh(vertices, faces, vertex_normals=normals, vertex_colors=colors, process=False)
+        scene.add_geometry(plain, geom_name=f"part{i}", node_name=f"part{i}")
+        materials.append(
+            {
+                "name": f"nvmp{i}",
+                "pbrMetallicRoughness": {
+                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "metallicFactor": float(material.get("metallicFactor", 0.0)),
+                    "roughnessFactor": float(material.get("roughnessFactor", 0.6)),
+                },
+                "doubleSided": False,
+            }
+        )
+    data = scene.export(file_type="glb", include_normals=True)
     length = struct.unpack_from("<I", data, 12)[0]
     tree = json.loads(data[20 : 20 + length])
     rest = data[20 + length :]
-    tree["materials"] = [
-        {
-            "name": "nvmp",
-            "pbrMetallicRoughness": {
-                "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
-                "metallicFactor": float(material.get("metallicFactor", 0.0)),
-                "roughnessFactor": float(material.get("roughnessFactor", 0.6)),
-            },
-            "doubleSided": False,
-        }
-    ]
+    tree["materials"] = materials
     for m in tree["meshes"]:
+        index = int(m["name"].removeprefix("part")) if m.get("name", "").startswith("part") else 0
         for primitive in m["primitives"]:
-            primitive["material"] = 0
+            primitive["material"] = index
     chunk = _pad4(json.dumps(tree, separators=(",", ":")).encode(), b" ")
     body = struct.pack("<II", len(chunk), 0x4E4F534A) + chunk + rest
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
@@ -770,7 +785,10 @@ def fingerprint(platform: Platform) -> str:
 
 
 def _all_glb(platform: Platform) -> dict[str, bytes]:
-    out = {name: glb_bytes(mesh) for name, mesh in build_parts(platform).items()}
+    parts = build_parts(platform)
+    out = {name: glb_bytes(mesh) for name, mesh in parts.items()}
+    for group, members in GROUPS.items():
+        out[group] = glb_scene_bytes([parts[m] for m in members])
     out[UNIT_CYLINDER] = glb_bytes(unit_cylinder())
     return out
 
@@ -779,15 +797,16 @@ def write_meshes(platform: Platform, out_dir: Path) -> list[Path]:
     """Write <out_dir>/<part>.glb for every part, unit_cylinder.glb and manifest.json."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    parts = build_parts(platform)
+    parts = {**build_parts(platform), UNIT_CYLINDER: unit_cylinder()}
+    glbs = _all_glb(platform)
     written = []
     files = {}
-    for name, mesh in {**parts, UNIT_CYLINDER: unit_cylinder()}.items():
-        data = glb_bytes(mesh)
+    for name, data in glbs.items():
         path = out_dir / f"{name}.glb"
         path.write_bytes(data)
         written.append(path)
-        files[name] = {"file": path.name, "faces": len(mesh.faces), "bytes": len(data)}
+        faces = sum(len(parts[m].faces) for m in GROUPS.get(name, (name,)))
+        files[name] = {"file": path.name, "faces": faces, "bytes": len(data)}
     manifest = {
         "platform": platform.name,
         "fingerprint": fingerprint(platform),
@@ -809,7 +828,7 @@ def load_or_build(platform: Platform, mesh_dir: Path | None) -> dict[str, bytes]
         try:
             manifest = json.loads((mesh_dir / MANIFEST).read_text(encoding="utf-8"))
             if manifest.get("fingerprint") == fingerprint(platform):
-                names = (*PARTS, UNIT_CYLINDER)
+                names = (*PARTS, *GROUPS, UNIT_CYLINDER)
                 paths = {name: mesh_dir / f"{name}.glb" for name in names}
                 if all(p.is_file() for p in paths.values()):
                     return {name: p.read_bytes() for name, p in paths.items()}

@@ -59,16 +59,42 @@ def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
     return m.reshape(m.shape[:-1] + (3, 3))
 
 
+def euler_to_wxyz(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Quaternions (..., 4) of Q = Rz(yaw) Ry(pitch) Rx(roll), straight from the angles.
+
+    Cheaper than building Q and converting it, and exact; w >= 0 for |angles| < pi/2.
+    """
+    cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
+    cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
+    cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
+    return np.stack(
+        [
+            cy * cp * cr + sy * sp * sr,
+            cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr,
+        ],
+        axis=-1,
+    )
+
+
 def wxyz_z_to(directions: np.ndarray) -> np.ndarray:
     """Quaternions (..., 4) of the shortest rotation taking +Z onto unit vectors (..., 3).
 
-    For u = (x, y, z): q = (1 + z, -y, x, 0) normalised. At u = -Z the shortest rotation is not
-    unique; a half turn about +X is used (legs never point straight down, but stay defined).
+    For u = (x, y, z): q = (1 + z, -y, x, 0) / sqrt(2 + 2 z) (|q|^2 = 2 + 2z for a unit u). At
+    u = -Z the shortest rotation is not unique; a half turn about +X is used (legs never point
+    straight down, but the result stays defined).
     """
     u = np.asarray(directions, dtype=np.float64)
     x, y, z = u[..., 0], u[..., 1], u[..., 2]
-    q = np.stack([1 + z, -y, x, np.zeros_like(z)], axis=-1)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    flipped = norm[..., 0] < 1e-9
-    q = np.where(flipped[..., None], np.array([0.0, 1.0, 0.0, 0.0]), q / np.where(norm < 1e-9, 1.0, norm))
+    q = np.empty(u.shape[:-1] + (4,))
+    q[..., 0] = 1 + z
+    q[..., 1] = -y
+    q[..., 2] = x
+    q[..., 3] = 0.0
+    norm = np.sqrt(np.maximum(2 + 2 * z, 0.0))
+    flipped = norm < 1e-9
+    q /= np.where(flipped, 1.0, norm)[..., None]
+    if np.any(flipped):
+        q[flipped] = (0.0, 1.0, 0.0, 0.0)
     return q

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nvmp.dofs import PITCH, ROLL, YAW
 from nvmp.kinematics import InverseKinematics
-from nvmp.rotations import matrix_to_wxyz, wxyz_z_to
+from nvmp.rotations import euler_to_wxyz, wxyz_z_to
 
 
 @dataclass(frozen=True)
@@ -35,8 +36,8 @@ def leg_scales(
     return np.concatenate([cylinders, pistons])
 
 
-def scene_pose(ik: InverseKinematics, frame_positions: np.ndarray) -> ScenePose:
-    """Scene transforms from inverse kinematics of N poses (ik arrays with a leading N)."""
+def scene_pose(ik: InverseKinematics, dofs: np.ndarray, frame_positions: np.ndarray) -> ScenePose:
+    """Scene transforms of N poses `dofs` (N, 6) from their inverse kinematics `ik`."""
     n = ik.lengths.shape[0]
     legs_pos = np.empty((n, 12, 3))
     legs_pos[:, :6] = ik.base_joints
@@ -44,4 +45,5 @@ def scene_pose(ik: InverseKinematics, frame_positions: np.ndarray) -> ScenePose:
     legs_wxyz = np.empty((n, 12, 4))
     legs_wxyz[:, :6] = wxyz_z_to(ik.directions)
     legs_wxyz[:, 6:] = wxyz_z_to(-ik.directions)
-    return ScenePose(frame_positions, matrix_to_wxyz(ik.rotations), legs_pos, legs_wxyz)
+    frame_wxyz = euler_to_wxyz(dofs[:, ROLL], dofs[:, PITCH], dofs[:, YAW])
+    return ScenePose(frame_positions, frame_wxyz, legs_pos, legs_wxyz)

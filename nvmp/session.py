@@ -36,7 +36,7 @@ RETURN_SPEED = 0.5
 _ids = itertools.count(1)
 
 
-@dataclass
+@dataclass(slots=True)
 class FrameReport:
     """What one frame did for one session (read by the GUI and the tests)."""
 
@@ -97,6 +97,8 @@ class Session:
 
     def advance(self) -> None:
         """Move on to the next phase of a park/rise once the current one has arrived."""
+        if self.mode == "normal":
+            return
         arrived = np.array_equal(self.pose, self.current_target()) and not self.velocity.any()
         if not arrived:
             return
@@ -188,6 +190,10 @@ class Session:
             return demo_pose(self.platform, self.sim_time, self.demo_phase)
         return self.target
 
+    @property
+    def follows_demo(self) -> bool:
+        return self.mode == "normal" and self.machine_state == "demo"
+
 
 def dof_step_label(dof: int) -> str:
     return f"{DOF_NAMES[dof]} ({'rad' if dof < 3 else 'm'})"
@@ -237,48 +243,61 @@ class Simulation:
         target = np.empty((n, 6))
         speed = np.empty((n, 1))
         bypass = np.zeros(n, dtype=bool)
+        demo = []
         for i, s in enumerate(sessions):
             with s.lock:
                 s.sim_time += self.dt
-                pose[i], velocity[i], target[i], speed[i] = s.pose, s.velocity, s.current_target(), s.speed
+                pose[i], velocity[i], speed[i] = s.pose, s.velocity, s.speed
+                if s.follows_demo:
+                    demo.append(i)  # computed for all demo sessions at once below
+                else:
+                    target[i] = s.current_target()
                 bypass[i] = s.bypass_limits
+        if demo:
+            times = np.array([sessions[i].sim_time + sessions[i].demo_phase for i in demo])
+            target[demo] = demo_pose(p, times)
         new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
         commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
         shown = commanded.copy()
-        reports_scaling = {}
+        # Per-session scaling report as plain lists (cycles, dml, excess, factor); legal or
+        # unscaled sessions keep the defaults.
+        cycles, dml, excess, factor = [0] * n, [0.0] * n, [False] * n, [1.0] * n
         for method in SCALING_METHODS:
             idx = [i for i, s in enumerate(sessions) if s.scaling and s.method == method and not bypass[i]]
             if idx:
                 result = scale(p, commanded[idx], method=method)
                 shown[idx] = result.dofs
-                reports_scaling.update({i: (result, k) for k, i in enumerate(idx)})
+                for i, c, d, e, f in zip(
+                    idx,
+                    result.cycles.tolist(),
+                    result.dml.tolist(),
+                    result.excess.tolist(),
+                    result.factor.tolist(),
+                    strict=True,
+                ):
+                    cycles[i], dml[i], excess[i], factor[i] = c, d, e, f
         input_lengths = p.leg_lengths(commanded)
         ik = p.inverse(shown)
         out_of_range = (input_lengths < p.leg_min - LEG_TOLERANCE) | (input_lengths > p.leg_max + LEG_TOLERANCE)
-        transforms = scene_pose(ik, positions(p, shown))
+        violated = out_of_range.any(axis=1).tolist()
+        previous = np.array([s.last.dofs if s.last is not None else np.full(6, np.nan) for s in sessions])
+        moved = (previous != shown).any(axis=1).tolist()
+        transforms = scene_pose(ik, shown, positions(p, shown))
         reports = []
         for i, s in enumerate(sessions):
-            violated = bool(out_of_range[i].any())
-            if i in reports_scaling:
-                result, k = reports_scaling[i]
-                cycles, dml = int(result.cycles[k]), float(result.dml[k])
-                excess, factor = bool(result.excess[k]), float(result.factor[k])
-            else:
-                cycles, dml, excess, factor = 0, 0.0, False, 1.0
-            moved = s.last is None or not np.array_equal(s.last.dofs, shown[i])
             report = FrameReport(
                 commanded=commanded[i],
                 dofs=shown[i],
                 lengths=ik.lengths[i],
                 input_lengths=input_lengths[i],
                 out_of_range=out_of_range[i],
-                violated=violated,
-                cycles=cycles,
-                dml=dml,
-                excess=excess,
-                factor=factor,
-                danger=s.color_coding and violated,
-                moved=moved,
+                violated=violated[i],
+                cycles=cycles[i],
+                dml=dml[i],
+                excess=excess[i],
+                factor=factor[i],
+                danger=s.color_coding and violated[i],
+                moved=moved[i],
             )
             with s.lock:
                 s.pose, s.velocity = new_pose[i], new_velocity[i]

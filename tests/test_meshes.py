@@ -253,20 +253,20 @@ def test_fingerprint_follows_the_geometry():
 def test_write_then_load_reads_the_files(tmp_path):
     written = nm.write_meshes(P, tmp_path)
     names = {p.name for p in written}
-    assert names == {f"{n}.glb" for n in (*nm.PARTS, "unit_cylinder")} | {"manifest.json"}
+    assert names == {f"{n}.glb" for n in (*nm.PARTS, *nm.GROUPS, "unit_cylinder")} | {"manifest.json"}
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["fingerprint"] == nm.fingerprint(P)
     # Mark the files: load_or_build must return exactly what is on disk.
-    for n in (*nm.PARTS, "unit_cylinder"):
+    for n in (*nm.PARTS, *nm.GROUPS, "unit_cylinder"):
         (tmp_path / f"{n}.glb").write_bytes(b"glTF-from-disk-" + n.encode())
     got = nm.load_or_build(P, tmp_path)
-    assert set(got) == {*nm.PARTS, "unit_cylinder"}
+    assert set(got) == {*nm.PARTS, *nm.GROUPS, "unit_cylinder"}
     assert all(got[n] == b"glTF-from-disk-" + n.encode() for n in got)
 
 
 def test_load_rebuilds_for_another_platform_or_incomplete_files(tmp_path):
     nm.write_meshes(P, tmp_path)
-    for n in (*nm.PARTS, "unit_cylinder"):
+    for n in (*nm.PARTS, *nm.GROUPS, "unit_cylinder"):
         (tmp_path / f"{n}.glb").write_bytes(b"stale")
     fresh = nm.load_or_build(BIG, tmp_path)  # fingerprint differs: never read the stale files
     assert all(v[:4] == b"glTF" for v in fresh.values())
@@ -291,3 +291,18 @@ def test_shipped_meshes_are_current(tmp_path):
     loaded = nm.load_or_build(P, shipped)
     assert loaded["frame"] == (fresh / "frame.glb").read_bytes()
     shutil.rmtree(fresh)
+
+
+def test_moving_groups_hold_their_members_with_their_own_materials():
+    import trimesh
+
+    parts = nm.build_parts(P)
+    for group, members in nm.GROUPS.items():
+        data = nm.load_or_build(P, None)[group]
+        scene = trimesh.load(io.BytesIO(data), file_type="glb")
+        geometries = list(scene.geometry.values())
+        assert len(geometries) == len(members)
+        assert sum(len(g.faces) for g in geometries) == sum(len(parts[m].faces) for m in members)
+        tree = json.loads(data[20 : 20 + int.from_bytes(data[12:16], "little")])
+        assert len(tree["materials"]) == len(members)
+        assert sorted(p["material"] for m in tree["meshes"] for p in m["primitives"]) == list(range(len(members)))

@@ -10,7 +10,7 @@ from nvmp import Platform
 from nvmp.demo_motion import demo_pose
 from nvmp.kinematics import positions, rotation_matrices
 from nvmp.motion import limit_step
-from nvmp.rotations import matrix_to_wxyz, wxyz_to_matrix, wxyz_z_to
+from nvmp.rotations import euler_to_wxyz, matrix_to_wxyz, wxyz_to_matrix, wxyz_z_to
 from nvmp.scene_pose import leg_scales, scene_pose
 
 P = Platform.default()
@@ -26,6 +26,11 @@ def test_matrix_quaternion_round_trip(a):
     wxyz = matrix_to_wxyz(q)
     assert wxyz[0] >= 0 and np.linalg.norm(wxyz) == pytest.approx(1)
     np.testing.assert_allclose(wxyz_to_matrix(wxyz), q, atol=1e-12)
+
+
+@given(angles)
+def test_euler_to_wxyz_matches_the_rotation_matrix(a):
+    np.testing.assert_allclose(wxyz_to_matrix(euler_to_wxyz(*a)), rotation_matrices(*a), atol=1e-12)
 
 
 def test_matrix_to_wxyz_near_half_turns():
@@ -76,7 +81,7 @@ def test_limiter_respects_limits_and_arrives(start_u, target_u, speed):
 def test_scene_pose_places_cylinders_at_base_and_pistons_at_top():
     poses = np.array([P.neutral, [0.1, -0.05, 0.2, 0.3, 0.05, -0.03]])
     ik = P.inverse(poses)
-    t = scene_pose(ik, positions(P, poses))
+    t = scene_pose(ik, poses, positions(P, poses))
     np.testing.assert_allclose(t.leg_positions[:, :6], np.broadcast_to(P.base_joints, (2, 6, 3)))
     np.testing.assert_allclose(t.leg_positions[:, 6:], ik.platform_joints)
     z_cyl = wxyz_to_matrix(t.leg_wxyzs[:, :6])[..., :, 2]

@@ -1,0 +1,258 @@
+"""One trainee's control panel in viser: DOF inputs, hotkeys, commands, info panels, help.
+
+Every control only changes the trainee's `Session` (nvmp/session.py); the 60 Hz loop does the
+rest. Info panels are refreshed at most `PANEL_HZ` times a second and only when their text
+changes, so an idle tab costs nothing and a moving one a few small messages a second.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable
+
+import viser
+
+from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.scene import OPTIONAL_PARTS, PlatformScene
+from nvmp.session import SCALING_METHODS, FrameReport, Session
+
+PANEL_HZ = 5.0  # pistons and status; the timing panel once a second
+# Hotkeys exactly as the paper: lower case one step positive, upper case (Shift) one step negative.
+HOTKEYS = (("R", 0), ("P", 1), ("Y", 2), ("H", 3), ("S", 4), ("L", 5))
+# The paper's default view: from above, the platform's front (+X) pointing to the right.
+CAMERA_HOME = {"position": (0.0, -2.9, 2.3), "look_at": (0.0, 0.0, 0.35), "up_direction": (0.0, 0.0, 1.0)}
+CAMERA_HOTKEY = "C"
+
+
+def help_markdown(step_m: float, step_rad: float) -> str:
+    keys = "\n".join(f"| `{k.lower()}` / `Shift+{k.lower()}` | {DOF_NAMES[i]} one step + / − |" for k, i in HOTKEYS)
+    return f"""
+**Hotkeys** (click the 3D view first; they do not fire while a number box has focus)
+
+| key | action |
+|---|---|
+{keys}
+| `c` | camera home (from above, front to the right) |
+
+Steps: {step_m:g} m for heave, surge, sway; {step_rad:g} rad ({math.degrees(step_rad):.1f}°) for roll, pitch,
+yaw (settable under *Inputs*). Key repeat repeats the step. `I`/`i` are reserved for stereo.
+
+**Inputs**: a slider with its number box per DOF, within the 6DOF2000E software limits (rad, m;
+heave from the settled position). Every input moves the platform within the velocity and
+acceleration limits; nothing jumps.
+
+**Commands**: *Proceed to neutral*, *Park* (settled), *Camera home*, *Help*.
+
+**DOF scaling**: on by default (the paper's heuristic; *exact* keeps more motion). Off shows an
+illegal pose as it is.
+
+**Colour coding**: a leg out of range turns red, and the background turns from blue to danger red
+while any leg is (or, with scaling, had to be scaled) out of range.
+
+**Machine state**: keyboard (sliders, hotkeys) or demo (built-in motion). Joystick, ride file and
+network come with their own features.
+
+**Display**: cabin, model computer, axis triad, leg labels and floor grid each toggle on/off.
+Mouse: drag to orbit, right-drag to pan, wheel to zoom.
+"""
+
+
+class TraineePanel:
+    """The GUI of one client, bound to its session and scene."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        session: Session,
+        scene: PlatformScene,
+        stats: Callable[[], dict],
+    ) -> None:
+        self.client, self.session, self.scene, self._stats = client, session, scene, stats
+        p = session.platform
+        gui = client.gui
+        self._last_panel = self._last_timing = 0.0
+        self._texts: dict[str, str] = {}
+        self._syncing = False
+
+        with gui.add_folder("Commands"):
+            gui.add_button("Proceed to neutral").on_click(lambda e: self._command(e, session.proceed_to_neutral))
+            gui.add_button("Park").on_click(lambda e: self._command(e, session.park))
+            gui.add_button("Camera home").on_click(lambda e: self.camera_home())
+            gui.add_button("Help").on_click(lambda e: self.show_help())
+            self.machine = gui.add_dropdown("Machine state", ("keyboard", "demo"), initial_value=session.machine_state)
+            self.machine.on_update(lambda e: self._from_user(e, lambda: session.set_machine_state(self.machine.value)))
+
+        with gui.add_folder("Inputs"):
+            # viser's slider carries its own number box: drag the thumb or type a value.
+            self.sliders: list[viser.GuiSliderHandle] = []
+            for i, name in enumerate(DOF_NAMES):
+                lo, hi = float(p.dof_min[i]), float(p.dof_max[i])
+                slider = gui.add_slider(f"{name} ({DOF_UNITS[i]})", lo, hi, 0.001, float(session.target[i]))
+                slider.on_update(self._dof_callback(i, slider))
+                self.sliders.append(slider)
+            self.step_m = gui.add_number("step (m)", session.step_m, min=0.001, max=0.2, step=0.001)
+            self.step_rad = gui.add_number("step (rad)", session.step_rad, min=0.001, max=0.3, step=0.001)
+            self.step_m.on_update(lambda e: setattr(session, "step_m", float(self.step_m.value)))
+            self.step_rad.on_update(lambda e: setattr(session, "step_rad", float(self.step_rad.value)))
+
+        with gui.add_folder("Scaling and warnings"):
+            self.scaling = gui.add_checkbox("DOF scaling", session.scaling)
+            self.method = gui.add_dropdown("Scaling method", SCALING_METHODS, initial_value=session.method)
+            self.coding = gui.add_checkbox("Colour coding", session.color_coding)
+            self.scaling.on_update(lambda e: session.set_scaling(self.scaling.value))
+            self.method.on_update(lambda e: session.set_scaling(session.scaling, self.method.value))
+            self.coding.on_update(lambda e: setattr(session, "color_coding", bool(self.coding.value)))
+
+        with gui.add_folder("Display"):
+            self.toggles = {}
+            for part in OPTIONAL_PARTS:
+                box = gui.add_checkbox(f"Show {part}", True)
+                box.on_update(lambda e, part=part, box=box: scene.set_visible(part, box.value))
+                self.toggles[part] = box
+
+        with gui.add_folder("Pistons"):
+            self.pistons = gui.add_html("")
+        with gui.add_folder("Status"):
+            self.status = gui.add_html("")
+        with gui.add_folder("Simulation"):
+            self.timing = gui.add_html("")
+
+        for key, dof in HOTKEYS:
+            gui.add_command(f"{DOF_NAMES[dof]} +", hotkey=key).on_trigger(lambda e, dof=dof: self._press(dof, +1))
+            gui.add_command(f"{DOF_NAMES[dof]} -", hotkey=key, modifier="shift").on_trigger(
+                lambda e, dof=dof: self._press(dof, -1)
+            )
+        gui.add_command("Camera home", hotkey=CAMERA_HOTKEY).on_trigger(lambda e: self.camera_home())
+        self.camera_home()
+
+    # ---- callbacks -----------------------------------------------------------------------
+    @staticmethod
+    def _from_user(event: viser.GuiEvent, action: Callable[[], None]) -> None:
+        # Programmatic value changes (our own syncing) call callbacks with client None: ignore them.
+        if event.client is not None:
+            action()
+
+    def _command(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
+        self._from_user(event, action)
+        self._sync_inputs()
+
+    def _dof_callback(self, dof: int, source: viser.GuiInputHandle) -> Callable:
+        def callback(event: viser.GuiEvent) -> None:
+            if event.client is None or self._syncing:
+                return
+            value = float(source.value)
+            self.session.set_dof(dof, value)
+            self._sync_inputs()
+
+        return callback
+
+    def _press(self, dof: int, direction: int) -> None:
+        self.session.press(dof, direction)
+        self._sync_inputs()
+
+    def _sync_inputs(self) -> None:
+        """Show the session's target in the sliders (after a hotkey, a clamp, a park)."""
+        self._syncing = True
+        try:
+            for i in range(6):
+                self.sliders[i].value = round(float(self.session.target[i]), 6)
+        finally:
+            self._syncing = False
+
+    def camera_home(self) -> None:
+        camera = self.client.camera
+        camera.position = CAMERA_HOME["position"]
+        camera.look_at = CAMERA_HOME["look_at"]
+        camera.up_direction = CAMERA_HOME["up_direction"]
+
+    def show_help(self) -> None:
+        with self.client.gui.add_modal("NVMP help") as modal:
+            self.client.gui.add_markdown(help_markdown(self.session.step_m, self.session.step_rad))
+            self.client.gui.add_button("Close").on_click(lambda e: modal.close())
+
+    # ---- info panels ---------------------------------------------------------------------
+    def refresh(self, report: FrameReport, now: float, force: bool = False) -> None:
+        """Update the info panels (at most PANEL_HZ per second, only changed text is sent)."""
+        if not force and now - self._last_panel < 1.0 / PANEL_HZ:
+            return
+        self._last_panel = now
+        if self.session.machine_state != self.machine.value:
+            self._syncing = True
+            self.machine.value = self.session.machine_state
+            self._syncing = False
+        self._set("pistons", self.pistons, pistons_html(self.session, report))
+        self._set("status", self.status, status_html(self.session, report))
+        if force or now - self._last_timing >= 1.0:
+            self._last_timing = now
+            self._set("timing", self.timing, timing_html(self.session, self._stats()))
+
+    def _set(self, key: str, handle: viser.GuiHtmlHandle, text: str) -> None:
+        if self._texts.get(key) != text:
+            self._texts[key] = text
+            handle.content = text
+
+
+def _swatch(color: str) -> str:
+    return f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{color};border-radius:2px"></span>'
+
+
+def pistons_html(session: Session, report: FrameReport) -> str:
+    p = session.platform
+    rows = []
+    for i, letter in enumerate(p.letters):
+        length = float(report.lengths[i])
+        margin = min(length - p.leg_min, p.leg_max - length)
+        warn = ' style="color:#d11"' if report.out_of_range[i] else ""
+        rows.append(
+            f"<tr{warn}><td>{_swatch(p.colors[i])} {html.escape(letter)}</td><td>{length:.4f}</td>"
+            f"<td>{margin * 1000:+.1f}</td><td>{float(report.input_lengths[i]):.4f}</td></tr>"
+        )
+    return (
+        '<table style="width:100%;font-size:0.85em;font-family:monospace">'
+        "<tr><th>leg</th><th>length m</th><th>margin mm</th><th>input m</th></tr>"
+        + "".join(rows)
+        + f'</table><div style="font-size:0.8em">limits {p.leg_min:.3f} .. {p.leg_max:.3f} m</div>'
+    )
+
+
+def status_html(session: Session, report: FrameReport) -> str:
+    scaling = f"on ({session.method})" if session.scaling else "off"
+    frame = (
+        f"scaled: {report.cycles} cycles, dml {report.dml:.2f}, kept {report.factor * 100:.0f} %"
+        if report.violated and session.scaling and session.method == "heuristic"
+        else f"scaled: kept {report.factor * 100:.1f} %"
+        if report.violated and session.scaling
+        else "out of range (not scaled)"
+        if report.violated
+        else "legal"
+    )
+    warning = ("DANGER" if report.danger else "clear") if session.color_coding else "off"
+    dofs = " ".join(f"{v:+.3f}" for v in report.dofs)
+    rows = [
+        ("ride file", "none"),
+        ("DOF scaling", scaling),
+        ("this frame", frame + (" (excess)" if report.excess else "")),
+        ("machine state", session.machine_state),
+        ("colour warning", warning),
+        ("display mode", "mono"),
+        ("pose", dofs),
+    ]
+    return (
+        '<table style="font-size:0.85em">'
+        + "".join(f"<tr><td><b>{html.escape(k)}</b></td><td>{html.escape(v)}</td></tr>" for k, v in rows)
+        + "</table>"
+    )
+
+
+def timing_html(session: Session, stats: dict) -> str:
+    return (
+        '<table style="font-size:0.85em">'
+        f"<tr><td><b>simulation time</b></td><td>{session.sim_time:.1f} s</td></tr>"
+        f"<tr><td><b>frame rate</b></td><td>{stats.get('rate_hz', 0.0):.1f} Hz</td></tr>"
+        f"<tr><td><b>frame work</b></td><td>{stats.get('work_ms_p50', 0.0):.2f} ms "
+        f"(p99 {stats.get('work_ms_p99', 0.0):.2f})</td></tr>"
+        f"<tr><td><b>tick lateness p99</b></td><td>{stats.get('lateness_ms_p99', 0.0):.2f} ms</td></tr>"
+        f"<tr><td><b>trainees</b></td><td>{stats.get('sessions', 0)}</td></tr>"
+        "</table>"
+    )

@@ -1,0 +1,355 @@
+"""`nvmp serve`: the viser server, one independent platform per browser tab, one 60 Hz loop.
+
+Threads: viser runs its web server and GUI callbacks on its own threads; NVMP runs ONE
+simulation thread that, every 1/60 s, steps all sessions in a few vectorised calls
+(nvmp/session.py) and queues each client's frame (two scene messages when it moved) inside
+client.atomic(). Work per tick is kept far below the period because viser's event loop shares
+the GIL with it: when the tick keeps a core busy, delivery collapses (viser-notes).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from nvmp.gui import CAMERA_HOME, TraineePanel
+from nvmp.meshes import load_or_build, slug
+from nvmp.platform import Platform
+from nvmp.scene import PlatformScene
+from nvmp.session import Session, Simulation
+
+RATE_HZ = 60.0
+STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
+MESH_ROOT = Path(__file__).resolve().parent.parent / "meshes"
+
+
+class ServeError(Exception):
+    """A problem starting the server (busy port, bad host): one line, exit status 2."""
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Fail clearly on a busy port: viser would silently move to the next free one."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ServeError(
+                f"cannot listen on {host}:{port}: {exc.strerror or exc} (is another server running?)"
+            ) from exc
+
+
+def lan_addresses() -> list[str]:
+    """IPv4 addresses of this machine that other machines on the LAN can reach."""
+    found: set[str] = set()
+    try:
+        for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET):
+            found.add(info[4][0])
+    except OSError:
+        pass
+    try:  # the address of the interface that routes outward (no packet is sent)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))
+            found.add(s.getsockname()[0])
+    except OSError:
+        pass
+    return sorted(a for a in found if not a.startswith("127."))
+
+
+@dataclass
+class View:
+    client: viser.ClientHandle
+    session: Session
+    scene: PlatformScene
+    panel: TraineePanel
+    buffer: object  # the client's outgoing viser message buffer (see FrameSender)
+
+
+class FrameSender:
+    """Queue every client's frame, then wake viser's event loop ONCE for all of them.
+
+    client.atomic() + client.flush() per client cost two cross-thread wake-ups (a socket write
+    each) per client per tick: 60 per tick at 30 tabs, the largest single cost of the loop. Here
+    each client's buffer is held atomic while its messages are queued (so viser's sender cannot
+    split a frame), released without a wake-up, and one call_soon_threadsafe then sets every
+    buffer's message and flush events. This reaches into viser's AsyncMessageBuffer (atomic
+    counter, events), which is why viser is pinned exactly; the browser tests and the load
+    benchmark check that frames still arrive.
+    """
+
+    def __init__(self) -> None:
+        self._pending: list = []
+
+    def begin(self, buffer: object) -> None:
+        buffer.atomic_start()
+
+    def end(self, buffer: object) -> None:
+        with buffer.buffer_lock:
+            buffer.atomic_counter -= 1
+        self._pending.append(buffer)
+
+    def send(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        try:
+            pending[0].event_loop.call_soon_threadsafe(_release, pending)
+        except RuntimeError:  # viser's loop already closed (shutting down)
+            pass
+
+
+def _release(buffers: list) -> None:
+    for buffer in buffers:
+        buffer.message_event.set()
+        buffer.flush_event.set()
+
+
+class TickStats:
+    """Rolling figures of the simulation loop over the last STATS_WINDOW ticks."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.lateness = collections.deque(maxlen=STATS_WINDOW)
+        self.work = collections.deque(maxlen=STATS_WINDOW)
+        self.starts = collections.deque(maxlen=STATS_WINDOW)
+        self.sessions = 0
+
+    def record(self, start: float, lateness: float, work: float, sessions: int) -> None:
+        self.ticks += 1
+        self.starts.append(start)
+        self.lateness.append(lateness)
+        self.work.append(work)
+        self.sessions = sessions
+
+    def summary(self) -> dict:
+        if len(self.starts) < 2:
+            return {"ticks": self.ticks, "sessions": self.sessions, "rate_hz": 0.0}
+        late = np.array(self.lateness) * 1e3
+        work = np.array(self.work) * 1e3
+        span = self.starts[-1] - self.starts[0]
+        return {
+            "ticks": self.ticks,
+            "sessions": self.sessions,
+            "rate_hz": (len(self.starts) - 1) / span if span > 0 else 0.0,
+            "lateness_ms_p50": float(np.percentile(late, 50)),
+            "lateness_ms_p99": float(np.percentile(late, 99)),
+            "lateness_ms_max": float(late.max()),
+            "work_ms_p50": float(np.percentile(work, 50)),
+            "work_ms_p99": float(np.percentile(work, 99)),
+        }
+
+
+class App:
+    """The running simulator: viser server, sessions, the 60 Hz loop."""
+
+    def __init__(
+        self,
+        platform: Platform,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        demo: bool = False,
+        stats_file: Path | None = None,
+        verbose: bool = True,
+    ) -> None:
+        check_port_free(host, port)
+        self.platform = platform
+        self.demo = demo
+        self.stats_file = stats_file
+        self.verbose = verbose
+        self.parts = load_or_build(platform, MESH_ROOT / slug(platform.name))
+        self.simulation = Simulation(platform, RATE_HZ)
+        self.stats = TickStats()
+        self._summary: dict = {}
+        self._views: dict[int, View] = {}
+        self._session_of_client: dict[int, int] = {}
+        self._views_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._sender = FrameSender()
+        self._started = time.perf_counter()
+        self.server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
+        if self.server.get_port() != port:
+            self.server.stop()
+            raise ServeError(f"port {port} on {host} was taken while starting; nothing is listening there")
+        self.host, self.port = host, port
+        # The share button asks the server to open a public tunnel to an outside relay: hide it
+        # and refuse the request server-side too (a tab could still send the message).
+        self.server.gui.configure_theme(show_share_button=False, dark_mode=False, brand_color=(38, 74, 128))
+        self.server.request_share_url = self._refuse_share  # type: ignore[method-assign]
+        self.server.initial_camera.position = CAMERA_HOME["position"]
+        self.server.initial_camera.look_at = CAMERA_HOME["look_at"]
+        self.server.initial_camera.up = CAMERA_HOME["up_direction"]
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        self._thread = threading.Thread(target=self._run, name="nvmp-60hz", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _refuse_share(*args: object, **kwargs: object) -> None:
+        print("nvmp: refused a share-URL (public tunnel) request from a browser tab", file=sys.stderr)
+        return None
+
+    @property
+    def url(self) -> str:
+        return f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '') else self.host}:{self.port}"
+
+    # ---- sessions --------------------------------------------------------------------------
+    def _connect(self, client: viser.ClientHandle) -> None:
+        session = Session(self.platform)
+        if self.demo:
+            session.machine_state = "demo"
+            session.demo_phase = 37.0 * session.id  # every trainee's demo differs
+        scene = PlatformScene(client, self.platform, self.parts)
+        panel = TraineePanel(client, session, scene, lambda: self._summary)
+        buffer = client._websock_connection.get_message_buffer()
+        with self._views_lock:
+            self._views[session.id] = View(client, session, scene, panel, buffer)
+            self._session_of_client[client.client_id] = session.id
+        self.simulation.add(session)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            session_id = self._session_of_client.pop(client.client_id, None)
+        if session_id is None:
+            return
+        self.simulation.remove(session_id)
+        with self._views_lock:
+            self._views.pop(session_id, None)
+
+    def session_for(self, client_id: int) -> Session | None:
+        """The session of a connected client (tests use this)."""
+        with self._views_lock:
+            view = self._views.get(self._session_of_client.get(client_id, -1))
+        return view.session if view else None
+
+    @property
+    def views(self) -> list[View]:
+        with self._views_lock:
+            return list(self._views.values())
+
+    # ---- the loop --------------------------------------------------------------------------
+    def _run(self) -> None:
+        period = 1.0 / RATE_HZ
+        deadline = time.perf_counter()
+        last_stats = last_print = deadline
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if now < deadline:
+                self._stop.wait(deadline - now)
+                continue
+            start = time.perf_counter()
+            try:
+                sessions = self._tick(start)
+            except Exception as exc:  # one bad frame must never stop the simulator
+                print(f"nvmp: frame failed: {exc!r}", file=sys.stderr)
+                sessions = len(self.simulation.sessions)
+            end = time.perf_counter()
+            self.stats.record(start, start - deadline, end - start, sessions)
+            deadline += period
+            if end - deadline > 0.25:  # far behind (machine suspended?): resync, do not burst
+                deadline = end
+            if end - last_stats >= 1.0:
+                last_stats = end
+                self._summary = self.stats.summary()
+                self._write_stats()
+            if self.verbose and end - last_print >= 10.0 and self._summary.get("sessions"):
+                last_print = end
+                s = self._summary
+                print(
+                    f"nvmp: {s['sessions']} trainee(s), {s['rate_hz']:.1f} Hz, frame work p50 "
+                    f"{s.get('work_ms_p50', 0):.2f} ms p99 {s.get('work_ms_p99', 0):.2f} ms, "
+                    f"tick lateness p99 {s.get('lateness_ms_p99', 0):.2f} ms",
+                    flush=True,
+                )
+
+    def _tick(self, now: float) -> int:
+        result = self.simulation.step()
+        if not result.sessions:
+            return 0
+        with self._views_lock:
+            views = dict(self._views)
+        t = result.scene
+        sender = self._sender
+        for i, (session, report) in enumerate(zip(result.sessions, result.reports, strict=True)):
+            view = views.get(session.id)
+            if view is None:
+                continue
+            sender.begin(view.buffer)
+            try:
+                view.scene.update(
+                    t.frame_position[i],
+                    t.frame_wxyz[i],
+                    t.leg_positions[i],
+                    t.leg_wxyzs[i],
+                    report.out_of_range if session.color_coding else None,
+                    report.danger,
+                    report.moved,
+                )
+                view.panel.refresh(report, now)
+            except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
+                print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)
+            finally:
+                sender.end(view.buffer)
+        # Flushed at once rather than when viser's 1/60 s window timer next fires: the two clocks
+        # drift, and ~4 frames/s would otherwise be merged away (viser-notes).
+        sender.send()
+        return len(result.sessions)
+
+    def _write_stats(self) -> None:
+        if self.stats_file is None:
+            return
+        tmp = self.stats_file.with_suffix(self.stats_file.suffix + ".tmp")
+        s = self._summary
+        tmp.write_text(
+            json.dumps(
+                {
+                    "ticks": s.get("ticks", 0),
+                    "sessions": s.get("sessions", 0),
+                    "rate_hz": s.get("rate_hz", 0.0),
+                    "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
+                    "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
+                    "uptime_s": time.perf_counter() - self._started,
+                    "pid": os.getpid(),
+                }
+            )
+        )
+        tmp.replace(self.stats_file)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.server.stop()
+
+
+def serve(
+    platform: Platform,
+    host: str,
+    port: int,
+    demo: bool = False,
+    stats_file: Path | None = None,
+) -> int:
+    """Run until Ctrl+C; prints where to point a browser."""
+    app = App(platform, host, port, demo=demo, stats_file=stats_file)
+    print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
+    if host in ("0.0.0.0", ""):
+        for address in lan_addresses():
+            print(f"  on the LAN: http://{address}:{port}", flush=True)
+    elif not host.startswith("127.") and host != "localhost":
+        print(f"  listening on {host} only", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    return 0

@@ -1,0 +1,233 @@
+"""Browser tests, as a trainee would: the real server, headless Chromium, keys, sliders, clicks.
+
+The server runs in this process (so the tests can read each session's state); Chromium is
+Debian's (/usr/bin/chromium), driven by Playwright. A missing Chromium FAILS these tests: the
+README's test command installs it.
+"""
+
+import io
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from nvmp import Platform
+from nvmp.dofs import HEAVE, PITCH, SURGE
+from nvmp.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
+from nvmp.server import App, ServeError
+from nvmp.session import DEFAULT_STEP_RAD
+
+CHROMIUM = Path(os.environ.get("NVMP_CHROMIUM", "/usr/bin/chromium"))
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+# Screenshots the tests take are kept here for a human to look at (not in the repository).
+SHOTS = Path(os.environ.get("NVMP_SCREENSHOTS", "/tmp/nvmp-screenshots"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout=20.0, what="condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def app():
+    server = App(Platform.default(), "127.0.0.1", free_port(), verbose=False)
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+class Trainee:
+    """One browser tab and the server-side session it got."""
+
+    def __init__(self, app, browser):
+        self.app = app
+        before = {v.session.id for v in app.views}
+        self.page = browser.new_page(viewport={"width": 1280, "height": 800})
+        self.page.goto(app.url)
+        view = wait_for(lambda: next((v for v in app.views if v.session.id not in before), None), what="a session")
+        self.session = view.session
+        # The GUI is built and the platform has risen from park to neutral.
+        self.page.wait_for_selector("text=Proceed to neutral", timeout=20_000)
+        wait_for(lambda: self.session.mode == "normal", what="the platform to rise to neutral")
+
+    def settle(self, timeout=10.0):
+        s = self.session
+        wait_for(
+            lambda: s.last is not None and not s.velocity.any() and not s.last.moved, timeout, "the pose to settle"
+        )
+
+    def click_button(self, text):
+        # A DOM click reaches the server in ~0.1 s; Playwright's .click() waits ~1 s on a slow page.
+        clicked = self.page.evaluate(
+            """(text) => { const b = [...document.querySelectorAll('button')].find(b => b.textContent.trim() === text);
+                           if (b) { b.click(); return true; } return false; }""",
+            text,
+        )
+        assert clicked, f"no button {text!r}"
+
+    def slider_input(self, label):
+        target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
+        return self.page.locator(f'[id="{target}"]').locator("xpath=..").locator(".mantine-NumberInput-root input")
+
+    def focus_scene(self):
+        self.page.mouse.click(300, 700)  # on the 3D view, away from the panel
+
+    def screenshot(self, name=None):
+        data = self.page.screenshot()
+        if name:
+            SHOTS.mkdir(parents=True, exist_ok=True)
+            (SHOTS / name).write_bytes(data)
+        return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
+
+    def wait_for_background(self, rgb, name=None, timeout=10.0):
+        """Screenshots until most of the view has the background colour (viser fades the scene in)."""
+        end = time.monotonic() + timeout
+        while True:
+            image = self.screenshot()
+            if fraction_near(image, rgb) > 0.3 or time.monotonic() > end:
+                break
+            time.sleep(0.3)
+        if name:
+            self.screenshot(name)
+        return image
+
+    def close(self):
+        self.page.close()
+
+
+@pytest.fixture
+def trainee(app, browser):
+    t = Trainee(app, browser)
+    yield t
+    t.close()
+
+
+def fraction_near(image, rgb, tolerance=40):
+    return float((np.abs(image - np.array(rgb)).sum(axis=2) < tolerance).mean())
+
+
+def test_page_shows_the_platform_on_the_default_blue(trainee):
+    trainee.settle()
+    image = trainee.wait_for_background(BACKGROUND_BLUE, "neutral.png")
+    assert fraction_near(image, BACKGROUND_BLUE) > 0.3
+    np.testing.assert_allclose(trainee.session.last.dofs, Platform.default().neutral, atol=1e-9)
+    # The share button (a public tunnel on any tab's request) is hidden.
+    assert trainee.page.locator("text=Share").count() == 0
+
+
+def test_hotkeys_step_pitch_and_shift_steps_back(trainee):
+    trainee.settle()
+    trainee.focus_scene()
+    trainee.page.keyboard.press("p")
+    wait_for(lambda: trainee.session.target[PITCH] == pytest.approx(DEFAULT_STEP_RAD), 5, "p to step pitch")
+    trainee.settle()
+    assert trainee.session.last.dofs[PITCH] == pytest.approx(DEFAULT_STEP_RAD)
+    trainee.page.keyboard.press("Shift+P")
+    wait_for(lambda: trainee.session.target[PITCH] == pytest.approx(0.0, abs=1e-12), 5, "Shift+P to step back")
+    # The slider shows the new input value.
+    wait_for(lambda: trainee.slider_input("pitch (rad)").input_value() in ("0", "0.000"), 5, "the pitch slider")
+
+
+def test_slider_value_moves_the_platform_and_a_violation_turns_the_background_red(trainee):
+    trainee.settle()
+    box = trainee.slider_input("surge (m)")
+    box.fill("0.25")
+    box.press("Enter")
+    wait_for(lambda: trainee.session.target[SURGE] == pytest.approx(0.25), 5, "the surge input")
+    trainee.settle()
+    report = trainee.session.last
+    assert report.violated and report.danger and Platform.default().is_legal(report.dofs)
+    assert 0.18 < report.dofs[SURGE] < 0.2  # scaled down from 0.25 by the heuristic
+    image = trainee.wait_for_background(BACKGROUND_DANGER, "violation.png")
+    assert fraction_near(image, BACKGROUND_DANGER) > 0.3 and fraction_near(image, BACKGROUND_BLUE) < 0.05
+    # Back inside the legs: blue again.
+    box.fill("0")
+    box.press("Enter")
+    trainee.settle()
+    assert fraction_near(trainee.wait_for_background(BACKGROUND_BLUE), BACKGROUND_BLUE) > 0.3
+
+
+def test_park_button_settles_the_platform_smoothly(trainee):
+    trainee.settle()
+    trainee.click_button("Park")
+    heaves = []
+    end = time.monotonic() + 15
+    while trainee.session.mode != "parked" and time.monotonic() < end:
+        heaves.append(float(trainee.session.last.dofs[HEAVE]))
+        time.sleep(0.05)
+    assert trainee.session.mode == "parked"
+    assert trainee.session.last.dofs[HEAVE] == pytest.approx(0.0, abs=1e-9)
+    assert len(heaves) > 10 and np.all(np.diff(heaves) <= 1e-12)  # down, never a jump back up
+    trainee.click_button("Proceed to neutral")
+    wait_for(lambda: trainee.session.mode == "normal", 15, "the rise to neutral")
+
+
+def test_help_lists_the_hotkeys(trainee):
+    trainee.click_button("Help")
+    modal = trainee.page.locator(".mantine-Modal-content")
+    modal.wait_for(timeout=10_000)
+    text = modal.inner_text()
+    assert "NVMP help" in text and "Hotkeys" in text
+    for key in ("r", "p", "y", "h", "s", "l"):
+        assert f"Shift+{key}" in text
+    assert "Camera home" in text
+
+
+def test_two_tabs_are_independent(app, browser):
+    a, b = Trainee(app, browser), Trainee(app, browser)
+    try:
+        a.settle()
+        b.settle()
+        a.focus_scene()
+        a.page.keyboard.press("h")
+        wait_for(lambda: a.session.target[HEAVE] > 0.27, 5, "h in the first tab")
+        a.settle()
+        assert a.session.last.dofs[HEAVE] == pytest.approx(0.2786)
+        assert b.session.last.dofs[HEAVE] == pytest.approx(0.2286)
+    finally:
+        a.close()
+        b.close()
+    wait_for(lambda: a.session.id not in {v.session.id for v in app.views}, 10, "closed tabs to free their sessions")
+
+
+def test_busy_port_is_an_error(app):
+    with pytest.raises(ServeError, match="cannot listen"):
+        App(Platform.default(), "127.0.0.1", app.port, verbose=False)
+
+
+def test_share_requests_are_refused_server_side(app):
+    assert app.server.request_share_url() is None
