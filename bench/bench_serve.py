@@ -224,6 +224,9 @@ class Client:
                     if m.name == LEGS and m.updates is not None and "batched_positions" in m.updates:
                         legs += 1
                         legs_msg = m
+                    elif m.name == PLATFORM and m.updates is not None and "batched_positions" in m.updates:
+                        plat += 1  # the flying frame: a one-instance batched GLB
+                        plat_msg = m
                 elif ty == "SetPositionMessage" and m.name == PLATFORM:
                     plat += 1
                     plat_msg = m
@@ -256,7 +259,11 @@ class Client:
                     self.legs_changes += buf != self.last_legs_bytes
                 self.last_legs_bytes = buf
         if plat_msg is not None:
-            raw = bytes(plat_msg.position)
+            if getattr(plat_msg, "updates", None) is not None:
+                ph = wire.placeholder(plat_msg.updates["batched_positions"])
+                raw = bytes(wire.binary_buffer(data, window.binaryBufferLengths, ph[0])) if ph else b""
+            else:
+                raw = bytes(plat_msg.position)
             if self.last_plat_raw is not None:
                 self.plat_samples += 1
                 self.plat_changes += raw != self.last_plat_raw

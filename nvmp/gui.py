@@ -11,13 +11,14 @@ import html
 import math
 from collections.abc import Callable
 
+import numpy as np
 import viser
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
 
-PANEL_HZ = 5.0  # pistons and status; the timing panel once a second
+PANEL_HZ = 2.0  # pistons and status; the timing block once a second
 # Hotkeys exactly as the paper: lower case one step positive, upper case (Shift) one step negative.
 HOTKEYS = (("R", 0), ("P", 1), ("Y", 2), ("H", 3), ("S", 4), ("L", 5))
 # The paper's default view: from above, the platform's front (+X) pointing to the right.
@@ -74,6 +75,7 @@ class TraineePanel:
         self._last_panel = self._last_timing = 0.0
         self._texts: dict[str, str] = {}
         self._syncing = False
+        self._shown_target = session.target.copy()
 
         with gui.add_folder("Commands"):
             gui.add_button("Proceed to neutral").on_click(lambda e: self._command(e, session.proceed_to_neutral))
@@ -111,12 +113,13 @@ class TraineePanel:
                 box.on_update(lambda e, part=part, box=box: scene.set_visible(part, box.value))
                 self.toggles[part] = box
 
-        with gui.add_folder("Pistons"):
-            self.pistons = gui.add_html("")
-        with gui.add_folder("Status"):
+        # The info blocks of the paper's Figure 4 corners, in a window floating at the top left.
+        self.info = gui.add_panel()
+        with self.info.add_tab("Status"):
             self.status = gui.add_html("")
-        with gui.add_folder("Simulation"):
+            self.pistons = gui.add_html("")
             self.timing = gui.add_html("")
+        self.info.float(x=12, y=12, width=330)
 
         for key, dof in HOTKEYS:
             gui.add_command(f"{DOF_NAMES[dof]} +", hotkey=key).on_trigger(lambda e, dof=dof: self._press(dof, +1))
@@ -155,6 +158,7 @@ class TraineePanel:
         """Show the session's target in the sliders (after a hotkey, a clamp, a park)."""
         self._syncing = True
         try:
+            self._shown_target = self.session.target.copy()
             for i in range(6):
                 self.sliders[i].value = round(float(self.session.target[i]), 6)
         finally:
@@ -181,6 +185,8 @@ class TraineePanel:
             self._syncing = True
             self.machine.value = self.session.machine_state
             self._syncing = False
+        if self.session.machine_state == "keyboard" and not np.array_equal(self.session.target, self._shown_target):
+            self._sync_inputs()  # the target changed without the sliders (a command, a clamp)
         self._set("pistons", self.pistons, pistons_html(self.session, report))
         self._set("status", self.status, status_html(self.session, report))
         if force or now - self._last_timing >= 1.0:

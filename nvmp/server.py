@@ -10,6 +10,7 @@ the GIL with it: when the tick keeps a core busy, delivery collapses (viser-note
 from __future__ import annotations
 
 import collections
+import gc
 import json
 import os
 import socket
@@ -190,6 +191,11 @@ class App:
         self.server.initial_camera.up = CAMERA_HOME["up_direction"]
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
+        # Everything built so far lives for the whole run: move it out of the cyclic garbage
+        # collector's generations, so its periodic full passes do not rescan it 60 times a
+        # minute at 30 tabs (measured: a few % of a core).
+        gc.collect()
+        gc.freeze()
         self._thread = threading.Thread(target=self._run, name="nvmp-60hz", daemon=True)
         self._thread.start()
 
