@@ -1,8 +1,11 @@
 """One trainee's control panel in viser: DOF inputs, hotkeys, commands, info panels, help.
 
 Every control only changes the trainee's `Session` (nvmp/session.py); the 60 Hz loop does the
-rest. Info panels are refreshed at most `PANEL_HZ` times a second and only when their text
-changes, so an idle tab costs nothing and a moving one a few small messages a second.
+rest. Info panels are refreshed only when their text changes: 4 times a second for two seconds
+after the trainee's own input, once a second while the platform moves by itself (demo, later ride
+files), and at once when the warning state flips. Each panel update costs the server ~0.1 ms
+plus its share of a websocket message; at 30 tabs in motion, 5 updates/s each cost ~10 % of a
+core (measured with bench/bench_serve.py), so passive motion refreshes slowly.
 """
 
 from __future__ import annotations
@@ -18,7 +21,9 @@ from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
 
-PANEL_HZ = 2.0  # pistons and status; the timing block once a second
+PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
+PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
+INTERACTIVE_S = 2.0
 # Hotkeys exactly as the paper: lower case one step positive, upper case (Shift) one step negative.
 HOTKEYS = (("R", 0), ("P", 1), ("Y", 2), ("H", 3), ("S", 4), ("L", 5))
 # The paper's default view: from above, the platform's front (+X) pointing to the right.
@@ -73,6 +78,7 @@ class TraineePanel:
         p = session.platform
         gui = client.gui
         self._last_panel = self._last_timing = 0.0
+        self._last_danger = self._last_violated = None
         self._texts: dict[str, str] = {}
         self._syncing = False
         self._shown_target = session.target.copy()
@@ -177,10 +183,14 @@ class TraineePanel:
 
     # ---- info panels ---------------------------------------------------------------------
     def refresh(self, report: FrameReport, now: float, force: bool = False) -> None:
-        """Update the info panels (at most PANEL_HZ per second, only changed text is sent)."""
-        if not force and now - self._last_panel < 1.0 / PANEL_HZ:
+        """Update the info panels (rates in the module docstring; only changed text is sent)."""
+        interactive = now - self.session.last_input < INTERACTIVE_S
+        rate = PANEL_HZ_INTERACTIVE if interactive else PANEL_HZ_PASSIVE
+        flipped = report.danger != self._last_danger or report.violated != self._last_violated
+        if not (force or flipped) and now - self._last_panel < 1.0 / rate:
             return
         self._last_panel = now
+        self._last_danger, self._last_violated = report.danger, report.violated
         if self.session.machine_state != self.machine.value:
             self._syncing = True
             self.machine.value = self.session.machine_state

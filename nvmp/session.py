@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +79,7 @@ class Session:
         self.mode = "rising"
         self.last: FrameReport | None = None
         self.sim_time = 0.0  # seconds of simulation this session has run
+        self.last_input = -1e9  # time.perf_counter() of the trainee's last input (panel refresh rate)
 
     # ---- park and neutral ------------------------------------------------------------------
     # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
@@ -117,6 +119,7 @@ class Session:
 
     # ---- inputs (called from GUI callbacks) ------------------------------------------------
     def _set_target(self, target: np.ndarray, speed: float = 1.0) -> None:
+        self.last_input = time.perf_counter()
         self.target = np.clip(target, self.platform.dof_min, self.platform.dof_max)
         self.speed = speed
         self._leave_park()
@@ -153,6 +156,7 @@ class Session:
 
     def park(self) -> None:
         with self.lock:
+            self.last_input = time.perf_counter()
             self.machine_state = "keyboard"
             self.target = self.platform.neutral.copy()
             if self.mode == "rising":
@@ -165,6 +169,7 @@ class Session:
         if state not in MACHINE_STATES:
             raise ValueError(f"unknown machine state {state!r}")
         with self.lock:
+            self.last_input = time.perf_counter()
             self.machine_state = state
             if state == "keyboard":
                 # Hold where the platform is; it never jumps on a switch.

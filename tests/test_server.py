@@ -1,0 +1,62 @@
+"""The server shell without a browser: startup checks, the loop's statistics, the CLI entry."""
+
+import json
+import socket
+import time
+
+import pytest
+
+from nvmp import Platform
+from nvmp.cli import main
+from nvmp.server import App, ServeError, TickStats, check_port_free, lan_addresses
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_busy_port_is_reported_not_silently_moved():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(ServeError, match=f"cannot listen on 127.0.0.1:{port}"):
+            check_port_free("127.0.0.1", port)
+
+
+def test_cli_serve_on_a_busy_port_exits_2(capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        code = main(["serve", "--port", str(s.getsockname()[1])])
+    assert code == 2 and "cannot listen" in capsys.readouterr().err
+
+
+def test_loop_runs_at_60_hz_and_writes_stats(tmp_path):
+    stats = tmp_path / "stats.json"
+    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False)
+    try:
+        assert app.url == f"http://127.0.0.1:{app.port}"
+        time.sleep(2.5)
+        data = json.loads(stats.read_text())
+        assert data["ticks"] >= 100 and data["sessions"] == 0
+        assert 55 < data["rate_hz"] < 65
+        assert data["tick_lateness_ms"]["p99"] < 20
+    finally:
+        app.stop()
+
+
+def test_tick_stats_window_is_bounded():
+    s = TickStats()
+    for i in range(5000):
+        s.record(i / 60, 0.001, 0.002, 3)
+    summary = s.summary()
+    assert len(s.starts) == 600 and summary["ticks"] == 5000
+    assert summary["rate_hz"] == pytest.approx(60.0)
+    assert summary["lateness_ms_p99"] == pytest.approx(1.0) and summary["work_ms_p50"] == pytest.approx(2.0)
+
+
+def test_lan_addresses_are_not_loopback():
+    assert all(not a.startswith("127.") for a in lan_addresses())
