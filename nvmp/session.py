@@ -23,6 +23,7 @@ from nvmp.kinematics import positions
 from nvmp.limits import LEG_TOLERANCE
 from nvmp.motion import limit_step
 from nvmp.platform import Platform
+from nvmp.playback import Playback
 from nvmp.scaling import scale
 from nvmp.scene_pose import ScenePose, scene_pose
 
@@ -80,6 +81,9 @@ class Session:
         self.last: FrameReport | None = None
         self.sim_time = 0.0  # seconds of simulation this session has run
         self.last_input = -1e9  # time.perf_counter() of the trainee's last input (panel refresh rate)
+        self.playback: Playback | None = None  # the loaded ride file, if any
+        self.recorder = None  # a nvmp.recorder.Recorder while recording
+        self.notices: list[str] = []  # problems to tell the trainee (the GUI pops them)
 
     # ---- park and neutral ------------------------------------------------------------------
     # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
@@ -185,6 +189,56 @@ class Session:
                 self.method = method
             self.scaling = bool(on)
 
+    # ---- ride files ------------------------------------------------------------------------
+    def load_ride(self, playback: Playback, play: bool = False) -> None:
+        """Load a ride: the machine state becomes "ride file"; the platform moves to its first frame."""
+        with self.lock:
+            self.last_input = time.perf_counter()
+            self.playback = playback
+            self.machine_state = "ride file"
+            self.speed = 1.0
+            self._leave_park()
+            if play:
+                playback.play()
+
+    def ride(self, action: str, value: float | bool | None = None) -> None:
+        """Playback controls: play, pause, stop, loop (bool), speed (x), seek (s)."""
+        with self.lock:
+            p = self.playback
+            if p is None:
+                return
+            self.last_input = time.perf_counter()
+            if action == "play":
+                self.machine_state = "ride file"
+                self.speed = 1.0
+                self._leave_park()
+                p.play()
+            elif action == "pause":
+                p.pause()
+            elif action == "stop":
+                p.stop()
+            elif action == "loop":
+                p.loop = bool(value)
+            elif action == "speed":
+                p.set_speed(float(value))
+            elif action == "seek":
+                p.seek(float(value))
+            else:
+                raise ValueError(f"unknown playback action {action!r}")
+
+    def start_recording(self, recorder: object) -> None:
+        with self.lock:
+            if self.recorder is None:
+                self.recorder = recorder
+
+    def stop_recording(self) -> object | None:
+        """Stop and return the recorder (its file is complete and closed)."""
+        with self.lock:
+            recorder, self.recorder = self.recorder, None
+        if recorder is not None:
+            recorder.stop()
+        return recorder
+
     def current_target(self) -> np.ndarray:
         """The pose the platform is heading for now: park/rise phases first, then the machine state."""
         if self.mode in ("rising", "to_park"):
@@ -193,6 +247,8 @@ class Session:
             return self.platform.park
         if self.machine_state == "demo":
             return demo_pose(self.platform, self.sim_time, self.demo_phase)
+        if self.machine_state == "ride file" and self.playback is not None:
+            return self.playback.pose()
         return self.target
 
     @property
@@ -215,6 +271,19 @@ class StepResult:
 
 class Simulation:
     """All sessions of one server on one platform; `step` advances them all by one frame."""
+
+    @staticmethod
+    def _record(session: Session, dofs: np.ndarray) -> None:
+        """Append a frame to the session's recording; a failing disk stops it, never the loop."""
+        try:
+            session.recorder.add(dofs)
+        except (OSError, ValueError) as exc:
+            recorder, session.recorder = session.recorder, None
+            session.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
+            try:
+                recorder.stop()
+            except (OSError, ValueError):
+                pass
 
     def __init__(self, platform: Platform, rate_hz: float = 60.0) -> None:
         self.platform = platform
@@ -253,6 +322,8 @@ class Simulation:
             with s.lock:
                 s.sim_time += self.dt
                 pose[i], velocity[i], speed[i] = s.pose, s.velocity, s.speed
+                if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
+                    s.playback.advance(self.dt)
                 if s.follows_demo:
                     demo.append(i)  # computed for all demo sessions at once below
                 else:
@@ -308,5 +379,7 @@ class Simulation:
                 s.pose, s.velocity = new_pose[i], new_velocity[i]
                 s.last = report
                 s.advance()
+                if s.recorder is not None:
+                    self._record(s, shown[i])
             reports.append(report)
         return StepResult(sessions, reports, transforms)
