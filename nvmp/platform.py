@@ -55,6 +55,9 @@ class Platform:
     letters: tuple[str, ...] = ("A", "B", "C", "D", "E", "F")
     colors: tuple[str, ...] = ("#e6194b", "#f58231", "#ffe119", "#3cb44b", "#4363d8", "#911eb4")
     description: str = ""
+    # Ride-file layout defaults for this platform ([ride] table: byte_order, channel_order, header,
+    # rate_hz, span); nvmp.ride.RideLayout.from_dict validates it. Empty: NVMP's defaults.
+    ride_layout: dict = field(default_factory=dict)
     # Derived once, used on every frame.
     _leg_map: np.ndarray = field(init=False, repr=False)
     characteristic_length: float = field(init=False, repr=False)

@@ -41,7 +41,8 @@ import numpy as np
 from nvmp.dofs import DOF_NAMES
 from nvmp.platform import Platform
 
-_TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits"}
+_TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits", "ride"}
+_RIDE_KEYS = {"byte_order", "channel_order", "header", "rate_hz", "span"}
 _COLOR = re.compile(r"^#[0-9a-fA-F]{6}$")
 
 
@@ -166,6 +167,9 @@ class _Reader:
             if not bounds["range"][0][i] <= neutral[i] <= bounds["range"][1][i]:
                 raise self.fail(f"limits.{dof}.range", f"does not contain the neutral {dof} {neutral[i]}")
 
+        ride_layout = {}
+        if "ride" in doc:
+            ride_layout = dict(self.table(doc, "ride", "", _RIDE_KEYS))
         try:
             platform = Platform(
                 name=name, description=description, base_joints=base, platform_joints=top,
@@ -173,7 +177,7 @@ class _Reader:
                 dof_min=bounds["range"][0], dof_max=bounds["range"][1],
                 velocity_min=bounds["velocity"][0], velocity_max=bounds["velocity"][1],
                 acceleration_min=bounds["acceleration"][0], acceleration_max=bounds["acceleration"][1],
-                neutral=neutral, park=park, letters=letters, colors=colors,
+                neutral=neutral, park=park, letters=letters, colors=colors, ride_layout=ride_layout,
             )  # fmt: skip
         except np.linalg.LinAlgError as exc:
             raise self.fail("joints", f"degenerate geometry: {exc}") from exc
@@ -241,6 +245,15 @@ def dumps_platform(platform: Platform, header: str = "") -> str:
         f"neutral = {_vec(platform.neutral)}",
         f"park = {_vec(platform.park)}",
     ]
+    if platform.ride_layout:
+        lines += ["", "[ride]"]
+        for key, value in platform.ride_layout.items():
+            if isinstance(value, str):
+                lines.append(f"{key} = {_str(value)}")
+            elif isinstance(value, (list, tuple)):
+                lines.append(f"{key} = {_vec(value)}")
+            else:
+                lines.append(f"{key} = {_num(value)}")
     for i, dof in enumerate(DOF_NAMES):
         lines += [
             "",
