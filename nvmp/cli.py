@@ -165,11 +165,24 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from nvmp.server import ServeError, serve
+    from nvmp.ride import RideError, read_ride
+    from nvmp.server import DEMO_RIDE, ServeError, serve
 
     platform = _platform(args)
+    ride = None
+    if not args.no_ride:
+        path = Path(args.ride) if args.ride else DEMO_RIDE
+        if args.ride or path.exists():
+            try:
+                ride = read_ride(path, platform)
+            except RideError as exc:
+                raise CliError(str(exc)) from exc
+    recordings = None if args.recordings == "" else Path(args.recordings)
     try:
-        return serve(platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file)
+        return serve(
+            platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file,
+            ride=ride, play=args.play and ride is not None, recordings=recordings,
+        )  # fmt: skip
     except ServeError as exc:
         raise CliError(str(exc)) from exc
 
@@ -247,6 +260,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="port (default 8080); a busy port is an error")
     p.add_argument("--demo", action="store_true", help="start every new tab in the built-in demo motion")
     p.add_argument("--stats-file", type=Path, help="rewrite loop statistics (JSON) to this file every second")
+    p.add_argument("--ride", metavar="FILE", help="ride offered to every tab (default: rides/daytona.ride)")
+    p.add_argument("--no-ride", action="store_true", help="offer no ride")
+    p.add_argument("--play", action="store_true", help="every new tab starts playing the ride, looped")
+    p.add_argument(
+        "--recordings", default="recordings", metavar="DIR", help="folder for recordings (default ./recordings)"
+    )
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser(
@@ -258,6 +277,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="output folder (default meshes/<platform name>)")
     p.set_defaults(func=cmd_meshes)
+
+    from nvmp.ride_commands import add_analyze_parser, add_convert_parser
+
+    add_convert_parser(sub, common)
+    add_analyze_parser(sub, common)
     return parser
 
 
