@@ -13,14 +13,21 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import viser
+from viser import _messages
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.playback import Playback
+from nvmp.recorder import Recorder
+from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
 
+MACHINE_CHOICES = ("keyboard", "demo", "ride file")
+UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
 PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
 INTERACTIVE_S = 2.0
@@ -73,8 +80,10 @@ class TraineePanel:
         session: Session,
         scene: PlatformScene,
         stats: Callable[[], dict],
+        recordings: Path | None = None,
     ) -> None:
         self.client, self.session, self.scene, self._stats = client, session, scene, stats
+        self.recordings = recordings
         p = session.platform
         gui = client.gui
         self._last_panel = self._last_timing = 0.0
@@ -88,7 +97,7 @@ class TraineePanel:
             gui.add_button("Park").on_click(lambda e: self._command(e, session.park))
             gui.add_button("Camera home").on_click(lambda e: self.camera_home())
             gui.add_button("Help").on_click(lambda e: self.show_help())
-            self.machine = gui.add_dropdown("Machine state", ("keyboard", "demo"), initial_value=session.machine_state)
+            self.machine = gui.add_dropdown("Machine state", MACHINE_CHOICES, initial_value=session.machine_state)
             self.machine.on_update(lambda e: self._from_user(e, lambda: session.set_machine_state(self.machine.value)))
 
         with gui.add_folder("Inputs"):
@@ -103,6 +112,31 @@ class TraineePanel:
             self.step_rad = gui.add_number("step (rad)", session.step_rad, min=0.001, max=0.3, step=0.001)
             self.step_m.on_update(lambda e: setattr(session, "step_m", float(self.step_m.value)))
             self.step_rad.on_update(lambda e: setattr(session, "step_rad", float(self.step_rad.value)))
+
+        with gui.add_folder("Ride file"):
+            self.upload = gui.add_upload_button(f"Upload ride (.ride, .csv; up to {UPLOAD_LIMIT >> 20} MB)")
+            self.upload.on_upload(self._upload)
+            self.transport = gui.add_button_group("Playback", ("Play", "Pause", "Stop"))
+            self.transport.on_click(lambda e: self._from_user(e, lambda: session.ride(self.transport.value.lower())))
+            self.loop = gui.add_checkbox("Loop", False)
+            self.loop.on_update(lambda e: self._from_user(e, lambda: session.ride("loop", self.loop.value)))
+            self.ride_speed = gui.add_slider("Speed (x)", 0.25, 4.0, 0.25, 1.0)
+            self.ride_speed.on_update(
+                lambda e: self._from_user(e, lambda: session.ride("speed", self.ride_speed.value))
+            )
+            self.seek = gui.add_slider("Time (s)", 0.0, 1.0, 0.1, 0.0)
+            self.seek.on_update(lambda e: self._seek(e))
+            self.ride_clock = gui.add_html("")
+        with gui.add_folder("Recording"):
+            self.record = gui.add_button("Start recording")
+            self.record.on_click(lambda e: self._from_user(e, self._toggle_recording))
+            self.download_csv = gui.add_button("Download recording (CSV)", disabled=True)
+            self.download_bin = gui.add_button("Download recording (Moog 16-bit)", disabled=True)
+            self.download_csv.on_click(lambda e: self._from_user(e, lambda: self._download("csv")))
+            self.download_bin.on_click(lambda e: self._from_user(e, lambda: self._download("binary")))
+            self._recorded = None
+        self._ride_shown = None
+        self._guard_uploads()
 
         with gui.add_folder("Scaling and warnings"):
             self.scaling = gui.add_checkbox("DOF scaling", session.scaling)
@@ -176,6 +210,84 @@ class TraineePanel:
         camera.look_at = CAMERA_HOME["look_at"]
         camera.up_direction = CAMERA_HOME["up_direction"]
 
+    # ---- ride files and recordings -------------------------------------------------------------
+    def _guard_uploads(self) -> None:
+        """Refuse an oversized upload when it STARTS: viser would otherwise assemble it in memory.
+
+        Runs after viser's own start-of-transfer handler and forgets the transfer, so its parts
+        are dropped as they arrive and the callback never fires.
+        """
+        gui = self.client.gui
+
+        def check(client_id: int, message: _messages.FileTransferStartUpload) -> None:
+            if message.size_bytes > UPLOAD_LIMIT:
+                gui._current_file_upload_states.pop(message.transfer_uuid, None)
+                self._notify(
+                    "Ride rejected",
+                    f"{message.filename}: {message.size_bytes / 2**20:.1f} MB is over the {UPLOAD_LIMIT >> 20} MB "
+                    "limit for uploads (a 45-minute ride is about 2 MB binary, 15 MB CSV).",
+                )
+
+        self.client._websock_connection.register_handler(_messages.FileTransferStartUpload, check)
+
+    def _notify(self, title: str, body: str, error: bool = True) -> None:
+        self.client.add_notification(
+            title, body, color="red" if error else "green", auto_close_seconds=None if error else 6.0
+        )
+
+    def _upload(self, event: viser.GuiEvent) -> None:
+        upload = self.upload.value
+        try:
+            if len(upload.content) > UPLOAD_LIMIT:
+                raise RideError(f"{upload.name}: {len(upload.content) / 2**20:.1f} MB is over the upload limit")
+            ride = decode_upload(upload.name, upload.content, self.session.platform, max_bytes=UPLOAD_LIMIT)
+            playback = Playback(ride.dofs, rate_hz=ride.rate_hz, title=ride.title or Path(upload.name).stem)
+        except (RideError, ValueError) as exc:
+            self._notify("Ride rejected", str(exc))
+            return
+        self.session.load_ride(playback)
+        self._notify("Ride loaded", f"{playback.title}: {playback.frames} frames, {playback.duration_s:.1f} s", False)
+
+    def _seek(self, event: viser.GuiEvent) -> None:
+        if event.client is None or self._syncing:
+            return
+        self.session.ride("seek", float(self.seek.value))
+
+    def _toggle_recording(self) -> None:
+        if self.session.recorder is None:
+            if self.recordings is None:
+                self._notify("Recording unavailable", "this server was started without a recordings folder")
+                return
+            try:
+                recorder = Recorder(self.recordings, self.session.id, rate_hz=60.0)
+            except OSError as exc:
+                self._notify("Recording failed", str(exc))
+                return
+            self.session.start_recording(recorder)
+            self.record.label = "Stop recording"
+        else:
+            recorder = self.session.stop_recording()
+            self.record.label = "Start recording"
+            self._recorded = recorder.path if recorder else None
+            self.download_csv.disabled = self.download_bin.disabled = self._recorded is None
+            if recorder:
+                self._notify("Recording saved", f"{recorder.frames} frames ({recorder.duration_s:.1f} s) in "
+                             f"{recorder.path}", False)  # fmt: skip
+
+    def _download(self, fmt: str) -> None:
+        if self._recorded is None:
+            return
+        path = self._recorded
+        try:
+            if fmt == "csv":
+                self.client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
+            else:
+                ride = read_ride(path, self.session.platform)
+                data = encode_binary(ride, self.session.platform)
+                self.client.send_file_download(path.with_suffix(".ride").name, data, save_immediately=True)
+        except (OSError, RideError) as exc:
+            self._notify("Download failed", str(exc))
+
     def show_help(self) -> None:
         with self.client.gui.add_modal("NVMP help") as modal:
             self.client.gui.add_markdown(help_markdown(self.session.step_m, self.session.step_rad))
@@ -197,11 +309,30 @@ class TraineePanel:
             self._syncing = False
         if self.session.machine_state == "keyboard" and not np.array_equal(self.session.target, self._shown_target):
             self._sync_inputs()  # the target changed without the sliders (a command, a clamp)
+        while self.session.notices:
+            self._notify("Notice", self.session.notices.pop(0))
+        self._refresh_ride()
         self._set("pistons", self.pistons, pistons_html(self.session, report))
         self._set("status", self.status, status_html(self.session, report))
         if force or now - self._last_timing >= 1.0:
             self._last_timing = now
             self._set("timing", self.timing, timing_html(self.session, self._stats()))
+
+    def _refresh_ride(self) -> None:
+        p = self.session.playback
+        if p is None:
+            return
+        self._syncing = True
+        try:
+            if self._ride_shown is not p:  # a new ride: the seek slider spans it
+                self._ride_shown = p
+                self.seek.max = max(p.duration_s, 0.1)
+            self.seek.value = round(p.time_s, 1)
+        finally:
+            self._syncing = False
+        state = "playing" if p.playing else ("finished" if p.finished else "paused")
+        text = f"{html.escape(p.title)}: {p.time_s:.1f} / {p.duration_s:.1f} s, {state}, {p.speed:g}x"
+        self._set("ride", self.ride_clock, f'<div style="font-size:0.85em">{text}</div>')
 
     def _set(self, key: str, handle: viser.GuiHtmlHandle, text: str) -> None:
         if self._texts.get(key) != text:
@@ -246,10 +377,11 @@ def status_html(session: Session, report: FrameReport) -> str:
     warning = ("DANGER" if report.danger else "clear") if session.color_coding else "off"
     dofs = " ".join(f"{v:+.3f}" for v in report.dofs)
     rows = [
-        ("ride file", "none"),
+        ("ride file", session.playback.title if session.playback is not None else "none"),
         ("DOF scaling", scaling),
         ("this frame", frame + (" (excess)" if report.excess else "")),
         ("machine state", session.machine_state),
+        ("recording", f"{session.recorder.duration_s:.0f} s" if session.recorder is not None else "off"),
         ("colour warning", warning),
         ("display mode", "mono"),
         ("pose", dofs),

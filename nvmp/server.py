@@ -26,12 +26,16 @@ import viser
 from nvmp.gui import CAMERA_HOME, TraineePanel
 from nvmp.meshes import load_or_build, slug
 from nvmp.platform import Platform
+from nvmp.playback import Playback
+from nvmp.ride import Ride
 from nvmp.scene import PlatformScene
 from nvmp.session import Session, Simulation
 
 RATE_HZ = 60.0
 STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
 MESH_ROOT = Path(__file__).resolve().parent.parent / "meshes"
+RIDES_ROOT = Path(__file__).resolve().parent.parent / "rides"
+DEMO_RIDE = RIDES_ROOT / "daytona.ride"  # the ride every tab is offered (a race car is fun to watch)
 
 
 class ServeError(Exception):
@@ -161,10 +165,14 @@ class App:
         demo: bool = False,
         stats_file: Path | None = None,
         verbose: bool = True,
+        ride: Ride | None = None,
+        play: bool = False,
+        recordings: Path | None = None,
     ) -> None:
         check_port_free(host, port)
         self.platform = platform
         self.demo = demo
+        self.ride, self.play, self.recordings = ride, play, recordings
         self.stats_file = stats_file
         self.verbose = verbose
         self.parts = load_or_build(platform, MESH_ROOT / slug(platform.name))
@@ -211,11 +219,20 @@ class App:
     # ---- sessions --------------------------------------------------------------------------
     def _connect(self, client: viser.ClientHandle) -> None:
         session = Session(self.platform)
+        if self.ride is not None:
+            # Every tab is offered the ride (the frames are shared, read-only); with --play it
+            # starts playing on a loop, at a different point in each tab.
+            playback = Playback(self.ride.dofs, rate_hz=self.ride.rate_hz, title=self.ride.title, loop=self.play)
+            if self.play:
+                playback.seek((37.0 * session.id) % max(playback.duration_s, 1.0))
+                session.load_ride(playback, play=True)
+            else:
+                session.playback = playback
         if self.demo:
             session.machine_state = "demo"
             session.demo_phase = 37.0 * session.id  # every trainee's demo differs
         scene = PlatformScene(client, self.platform, self.parts)
-        panel = TraineePanel(client, session, scene, lambda: self._summary)
+        panel = TraineePanel(client, session, scene, lambda: self._summary, self.recordings)
         buffer = client._websock_connection.get_message_buffer()
         with self._views_lock:
             self._views[session.id] = View(client, session, scene, panel, buffer)
@@ -229,7 +246,11 @@ class App:
             return
         self.simulation.remove(session_id)
         with self._views_lock:
-            self._views.pop(session_id, None)
+            view = self._views.pop(session_id, None)
+        if view is not None and view.session.recorder is not None:
+            # A tab closed while recording: the file is completed and kept, not lost.
+            path = view.session.stop_recording().path
+            print(f"nvmp: a tab closed while recording; its recording is in {path}", file=sys.stderr)
 
     def session_for(self, client_id: int) -> Session | None:
         """The session of a connected client (tests use this)."""
@@ -333,6 +354,9 @@ class App:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2)
+        for view in self.views:  # nothing a trainee recorded is lost on shutdown
+            if view.session.recorder is not None:
+                view.session.stop_recording()
         self.server.stop()
 
 
@@ -342,10 +366,17 @@ def serve(
     port: int,
     demo: bool = False,
     stats_file: Path | None = None,
+    ride: Ride | None = None,
+    play: bool = False,
+    recordings: Path | None = None,
 ) -> int:
     """Run until Ctrl+C; prints where to point a browser."""
-    app = App(platform, host, port, demo=demo, stats_file=stats_file)
+    app = App(platform, host, port, demo=demo, stats_file=stats_file, ride=ride, play=play, recordings=recordings)
     print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
+    if ride is not None:
+        print(f"  ride offered to every tab: {ride.title} ({ride.duration_s:.0f} s){', playing' if play else ''}")
+    if recordings is not None:
+        print(f"  recordings go to {recordings.resolve()}", flush=True)
     if host in ("0.0.0.0", ""):
         for address in lan_addresses():
             print(f"  on the LAN: http://{address}:{port}", flush=True)

@@ -52,8 +52,9 @@ def wait_for(predicate, timeout=20.0, what="condition"):
 
 
 @pytest.fixture(scope="module")
-def app():
-    server = App(Platform.default(), "127.0.0.1", free_port(), verbose=False)
+def app(tmp_path_factory):
+    recordings = tmp_path_factory.mktemp("recordings")
+    server = App(Platform.default(), "127.0.0.1", free_port(), verbose=False, recordings=recordings)
     yield server
     server.stop()
 
@@ -231,3 +232,58 @@ def test_busy_port_is_an_error(app):
 
 def test_share_requests_are_refused_server_side(app):
     assert app.server.request_share_url() is None
+
+
+def ride_csv(tmp_path, name="wiggle", seconds=3.0):
+    from nvmp.ride import Ride, encode_csv
+
+    t = np.arange(0, seconds, 1 / 60)
+    dofs = np.tile(Platform.default().neutral, (len(t), 1))
+    dofs[:, 0] = 0.15 * np.sin(2 * np.pi * t / seconds)
+    path = tmp_path / f"{name}.csv"
+    path.write_text(encode_csv(Ride(dofs, 60.0, name)))
+    return path
+
+
+def test_upload_play_record_and_download_a_ride(trainee, tmp_path):
+    trainee.settle()
+    trainee.page.set_input_files("input[type=file]", str(ride_csv(tmp_path)))
+    s = trainee.session
+    wait_for(lambda: s.playback is not None and s.playback.title == "wiggle", 15, "the upload")
+    assert s.machine_state == "ride file" and not s.playback.playing
+    trainee.page.wait_for_selector("text=wiggle: 0.0 / 3.0 s", timeout=10_000)  # the ride clock
+    trainee.click_button("Start recording")
+    wait_for(lambda: s.recorder is not None, 5, "the recording to start")
+    trainee.click_button("Play")
+    wait_for(lambda: s.playback.playing, 5, "Play")
+    wait_for(lambda: abs(s.last.dofs[0]) > 0.05, 10, "the ride to move the platform")
+    wait_for(lambda: s.playback.finished, 15, "the ride to end")
+    trainee.click_button("Stop recording")
+    wait_for(lambda: s.recorder is None, 5, "the recording to stop")
+    recorded = sorted(Path(trainee.app.recordings).glob(f"nvmp-*-tab{s.id}*.csv"))
+    assert recorded, "no recording file"
+    rows = np.loadtxt(recorded[-1], delimiter=",", comments="#", skiprows=3)
+    assert len(rows) > 150 and np.abs(rows[:, 1]).max() > 0.1  # roll recorded as it moved
+    with trainee.page.expect_download(timeout=15_000) as download:
+        trainee.click_button("Download recording (Moog 16-bit)")
+    data = Path(download.value.path()).read_bytes()
+    assert len(data) % 12 == 0 and len(data) // 12 == len(rows)
+
+
+def test_bad_uploads_get_one_clear_message(trainee, tmp_path):
+    trainee.settle()
+    broken = tmp_path / "broken.ride"
+    broken.write_bytes(b"\x80\x00" * 7)  # 14 bytes: not a whole number of 12-byte frames
+    trainee.page.set_input_files("input[type=file]", str(broken))
+    trainee.page.wait_for_selector("text=Ride rejected", timeout=15_000)
+    assert "broken.ride" in trainee.page.locator(".mantine-Notification-root").last.inner_text()
+    assert trainee.session.playback is None or trainee.session.playback.title != "broken"
+    huge = tmp_path / "huge.csv"
+    with open(huge, "wb") as f:
+        f.truncate(40 * 2**20)  # 40 MB, over the 32 MB upload limit
+    trainee.page.set_input_files("input[type=file]", str(huge))
+    wait_for(lambda: trainee.page.locator("text=over the 32 MB").count() > 0, 30, "the size refusal")
+    # The platform kept running throughout.
+    before = trainee.session.sim_time
+    time.sleep(0.3)
+    assert trainee.session.sim_time > before
