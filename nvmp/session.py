@@ -173,6 +173,8 @@ class Session:
         if state not in MACHINE_STATES:
             raise ValueError(f"unknown machine state {state!r}")
         with self.lock:
+            if state == self.machine_state:
+                return  # choosing the current state again (or a GUI echo of it) changes nothing
             self.last_input = time.perf_counter()
             self.machine_state = state
             if state == "keyboard":

@@ -88,7 +88,14 @@ class Trainee:
     def settle(self, timeout=10.0):
         s = self.session
         wait_for(
-            lambda: s.last is not None and not s.velocity.any() and not s.last.moved, timeout, "the pose to settle"
+            lambda: (
+                s.last is not None
+                and np.array_equal(s.pose, s.current_target())
+                and not s.velocity.any()
+                and not s.last.moved
+            ),
+            timeout,
+            "the pose to settle at its target",
         )
 
     def click_button(self, text):
@@ -217,7 +224,7 @@ def test_two_tabs_are_independent(app, browser):
         a.page.keyboard.press("h")
         wait_for(lambda: a.session.target[HEAVE] > 0.27, 5, "h in the first tab")
         a.settle()
-        assert a.session.last.dofs[HEAVE] == pytest.approx(0.2786)
+        assert a.session.last.dofs[HEAVE] == pytest.approx(0.2786), (a.session.target, a.session.mode, a.session.pose)
         assert b.session.last.dofs[HEAVE] == pytest.approx(0.2286)
     finally:
         a.close()

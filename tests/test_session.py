@@ -192,3 +192,11 @@ def test_park_goes_via_neutral_then_settles_by_pure_heave_and_rises_on_input():
     risen = poses[:, HEAVE] < P.neutral[HEAVE] - 1e-9
     np.testing.assert_allclose(poses[risen][:, SURGE], 0.0, atol=1e-12)
     assert s.mode == "normal" and s.last.dofs[SURGE] == pytest.approx(DEFAULT_STEP_M)
+
+
+def test_choosing_the_current_machine_state_again_keeps_the_target():
+    sim, (s,) = sim_with()
+    settle(sim, 200)
+    s.press(HEAVE, +1)
+    s.set_machine_state("keyboard")  # e.g. the dropdown echoing its value
+    assert s.target[HEAVE] == pytest.approx(0.2786)
