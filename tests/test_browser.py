@@ -98,14 +98,20 @@ class Trainee:
             "the pose to settle at its target",
         )
 
-    def click_button(self, text):
+    def click_button(self, text, timeout=10.0):
         # A DOM click reaches the server in ~0.1 s; Playwright's .click() waits ~1 s on a slow page.
-        clicked = self.page.evaluate(
-            """(text) => { const b = [...document.querySelectorAll('button')].find(b => b.textContent.trim() === text);
-                           if (b) { b.click(); return true; } return false; }""",
-            text,
+        # The button must exist and be enabled (a server-side enable takes a moment to arrive).
+        clicked = wait_for(
+            lambda: self.page.evaluate(
+                """(text) => { const b = [...document.querySelectorAll('button')]
+                                   .find(b => b.textContent.trim() === text && !b.disabled);
+                               if (b) { b.click(); return true; } return false; }""",
+                text,
+            ),
+            timeout,
+            f"an enabled button {text!r}",
         )
-        assert clicked, f"no button {text!r}"
+        assert clicked
 
     def slider_input(self, label):
         target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
