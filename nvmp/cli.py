@@ -86,13 +86,18 @@ def _row(values: np.ndarray) -> str:
     return " ".join(f"{v:.6f}" for v in values)
 
 
-def cmd_ik(args: argparse.Namespace) -> int:
-    platform = _platform(args)
+def _six_column_rows(args: argparse.Namespace) -> tuple[np.ndarray, str]:
+    """The CSV rows of six numbers `ik` and `fk` read (file or stdin), and where they came from."""
     text, source = _read_text(args.file)
     try:
-        poses = parse_rows(text, 6, source)
+        return parse_rows(text, 6, source), source
     except RowsError as exc:
         raise CliError(str(exc)) from exc
+
+
+def cmd_ik(args: argparse.Namespace) -> int:
+    platform = _platform(args)
+    poses, _ = _six_column_rows(args)
     report = platform.check(poses)
     rows = []
     for i in range(len(poses)):
@@ -127,11 +132,7 @@ def _violations(platform: Platform, report: object, i: int) -> list[str]:
 
 def cmd_fk(args: argparse.Namespace) -> int:
     platform = _platform(args)
-    text, source = _read_text(args.file)
-    try:
-        lengths = parse_rows(text, 6, source)
-    except RowsError as exc:
-        raise CliError(str(exc)) from exc
+    lengths, source = _six_column_rows(args)
     # Each row warm-starts from the previous solved pose: consecutive rows of a recording are
     # close together, so Newton needs 2-4 iterations instead of starting at neutral every time.
     guess = platform.neutral
