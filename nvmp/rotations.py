@@ -81,9 +81,9 @@ def euler_to_wxyz(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.nd
 def wxyz_z_to(directions: np.ndarray) -> np.ndarray:
     """Quaternions (..., 4) of the shortest rotation taking +Z onto unit vectors (..., 3).
 
-    For u = (x, y, z): q = (1 + z, -y, x, 0) / sqrt(2 + 2 z) (|q|^2 = 2 + 2z for a unit u). At
-    u = -Z the shortest rotation is not unique; a half turn about +X is used (legs never point
-    straight down, but the result stays defined).
+    For u = (x, y, z): q = (1 + z, -y, x, 0) normalised. Within ~1e-8 of u = -Z the result is only
+    as accurate as 1 + z can be represented; at u = -Z exactly the shortest rotation is not unique
+    and a half turn about +X is used (legs never point down, but the result stays defined).
     """
     u = np.asarray(directions, dtype=np.float64)
     x, y, z = u[..., 0], u[..., 1], u[..., 2]
@@ -92,8 +92,8 @@ def wxyz_z_to(directions: np.ndarray) -> np.ndarray:
     q[..., 1] = -y
     q[..., 2] = x
     q[..., 3] = 0.0
-    norm = np.sqrt(np.maximum(2 + 2 * z, 0.0))
-    flipped = norm < 1e-9
+    norm = np.sqrt((1 + z) ** 2 + x * x + y * y)
+    flipped = norm < 1e-12
     q /= np.where(flipped, 1.0, norm)[..., None]
     if np.any(flipped):
         q[flipped] = (0.0, 1.0, 0.0, 0.0)
