@@ -328,6 +328,8 @@ class TraineePanel:
                 self._ride_shown = p
                 self.seek.max = max(p.duration_s, 0.1)
             self.seek.value = round(p.time_s, 1)
+            self.loop.value = p.loop  # e.g. --play loops the offered ride
+            self.ride_speed.value = p.speed
         finally:
             self._syncing = False
         state = "playing" if p.playing else ("finished" if p.finished else "paused")
