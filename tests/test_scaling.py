@@ -10,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from nvmp import Platform
 from nvmp.dofs import HEAVE, ROLL, SURGE, YAW
-from nvmp.scaling import CYCLE_BUDGET, heuristic_trace, scale
+from nvmp.scaling import _SCALAR_BELOW, CYCLE_BUDGET, heuristic_trace, scale
 
 P = Platform.default()
 TABLE2 = np.array(
@@ -86,17 +86,27 @@ def test_beyond_limits_heuristic_and_exact_end_legal_and_exact_keeps_more(q):
         assert e.factor >= h.factor - 0.02  # exact keeps (almost always more of) the motion
 
 
-@settings(max_examples=100)
-@given(arrays(np.float64, (12, 6), elements=st.floats(-2, 2)))
-def test_batch_and_single_pose_results_identical(u):
-    # 12 frames mostly beyond the legs: the vectorised path (not the few-frames float path).
-    batch = P.neutral + u * (P.dof_max - P.dof_min) / 2
+def assert_batch_matches_single_poses(batch):
     together = scale(P, batch)
     for i in range(len(batch)):
         alone = scale(P, batch[i])
         np.testing.assert_array_equal(alone.dofs, together.dofs[i])
         for name in ("violated", "cycles", "dml", "excess", "factor", "clamped"):
             assert getattr(alone, name) == getattr(together, name)[i], name
+    return together
+
+
+# Nine poses certainly beyond the legs (full surge/sway/roll combinations), so that a batch holding
+# them takes the vectorised path, not the few-frames float path.
+DEEP = P.neutral + np.array([[0.3, -0.3, 0.3, 0.15, 0.25, 0.25]]) * np.linspace(0.8, 1.0, 9)[:, None]
+
+
+@settings(max_examples=100)
+@given(arrays(np.float64, (12, 6), elements=st.floats(-2, 2)))
+def test_batch_and_single_pose_results_identical(u):
+    batch = np.vstack([DEEP, P.neutral + u * (P.dof_max - P.dof_min) / 2])
+    together = assert_batch_matches_single_poses(batch)
+    assert together.violated.sum() > _SCALAR_BELOW  # the vectorised path was exercised
 
 
 def test_heave_pulled_toward_neutral_only_when_a_leg_is_short():
@@ -186,9 +196,4 @@ def test_bad_arguments():
 @settings(max_examples=100)
 @given(arrays(np.float64, (3, 6), elements=st.floats(-2, 2)))
 def test_few_frames_float_path_matches_single_poses(u):
-    batch = P.neutral + u * (P.dof_max - P.dof_min) / 2
-    together = scale(P, batch)
-    for i in range(len(batch)):
-        alone = scale(P, batch[i])
-        np.testing.assert_array_equal(alone.dofs, together.dofs[i])
-        assert alone.cycles == together.cycles[i] and alone.factor == together.factor[i]
+    assert_batch_matches_single_poses(P.neutral + u * (P.dof_max - P.dof_min) / 2)
