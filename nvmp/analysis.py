@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS, as_dofs
-from nvmp.limits import LEG_TOLERANCE, clamp_dofs
+from nvmp.limits import clamp_dofs, leg_bounds
 from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT, scale
 
 if TYPE_CHECKING:
@@ -160,7 +160,7 @@ def analyze(
     n = ride.shape[0]
     heuristic, exact = "heuristic" in methods, "exact" in methods
 
-    lo_leg, hi_leg = platform.leg_min - LEG_TOLERANCE, platform.leg_max + LEG_TOLERANCE
+    lo_leg, hi_leg = leg_bounds(platform)
     violated = excess = clamped = cycles_max = cycles_sum = 0
     dml_sum = dml_max = kept_h = kept_e = 0.0
     short = np.zeros(6, dtype=np.int64)
@@ -394,8 +394,8 @@ def plot_analysis(
         lo, hi = _column_range(lengths.min(axis=1), bucket)[0], _column_range(lengths.max(axis=1), bucket)[1]
         ax_leg.fill_between(tb, lo, hi, color="#b9b9b9", lw=0, zorder=1)
         leg_handles.append(Patch(color="#b9b9b9", label="all legs"))
-    short = lengths < platform.leg_min - LEG_TOLERANCE
-    long = lengths > platform.leg_max + LEG_TOLERANCE
+    lo_leg, hi_leg = leg_bounds(platform)
+    short, long = lengths < lo_leg, lengths > hi_leg
     for k, letter in enumerate(platform.letters):
         color = platform.colors[k]
         if bucket == 1:

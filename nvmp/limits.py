@@ -17,6 +17,14 @@ if TYPE_CHECKING:
 LEG_TOLERANCE = 1e-9
 
 
+def leg_bounds(platform: Platform) -> tuple[float, float]:
+    """The shortest and longest leg lengths that count as legal (limits widened by LEG_TOLERANCE).
+
+    Every legality test in NVMP (scaling, the simulator's red legs, analysis) uses these bounds.
+    """
+    return platform.leg_min - LEG_TOLERANCE, platform.leg_max + LEG_TOLERANCE
+
+
 @dataclass(frozen=True)
 class LegLimitReport:
     """Per-leg verdict for a batch of leg-length sets (..., 6)."""

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES
+from nvmp.kinematics import condition_number
 from nvmp.platform import Platform
 
 _TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits", "ride"}
@@ -186,16 +187,9 @@ class _Reader:
             if not report.legal:
                 problems = "; ".join(report.describe(platform.letters))
                 raise self.fail(f"poses.{pose}", f"not reachable within the leg limits: {problems}")
-        if platform.assembly_mode == 0 or kinematics_condition(platform) > 1e8:
+        if platform.assembly_mode == 0 or float(condition_number(platform, platform.neutral)) > 1e8:
             raise self.fail("joints", "the neutral pose is singular (the legs cannot hold the platform)")
         return platform
-
-
-def kinematics_condition(platform: Platform) -> float:
-    """Condition number at neutral (a singular layout, e.g. all legs vertical, is unusable)."""
-    from nvmp.kinematics import condition_number
-
-    return float(condition_number(platform, platform.neutral))
 
 
 def _num(x: float) -> str:

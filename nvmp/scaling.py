@@ -23,7 +23,7 @@ import numpy as np
 
 from nvmp.dofs import ANGLES, HEAVE, as_dofs
 from nvmp.kinematics import one_pose_lengths
-from nvmp.limits import LEG_TOLERANCE, clamp_dofs
+from nvmp.limits import clamp_dofs, leg_bounds
 
 if TYPE_CHECKING:
     from nvmp.platform import Platform
@@ -118,7 +118,8 @@ def scale(
 
 
 def _legal(platform: Platform, lengths: np.ndarray) -> np.ndarray:
-    return ((lengths >= platform.leg_min - LEG_TOLERANCE) & (lengths <= platform.leg_max + LEG_TOLERANCE)).all(axis=-1)
+    lo, hi = leg_bounds(platform)
+    return ((lengths >= lo) & (lengths <= hi)).all(axis=-1)
 
 
 def _margin(platform: Platform, lengths: np.ndarray) -> np.ndarray:
@@ -164,7 +165,7 @@ def _heuristic(
     cum = _cumulative_keep(keeps)
     last = len(keeps) - 1
     nh = platform.neutral[HEAVE]
-    lo = platform.leg_min - LEG_TOLERANCE
+    lo = leg_bounds(platform)[0]
     m = dofs.shape[0]
     out = np.empty_like(dofs)
     cycles = np.full(m, -1, dtype=np.int64)
@@ -253,7 +254,7 @@ def _heuristic_one(
     clean = [neutral[i] if v != v else v for i, v in enumerate(pose)]  # NaN -> neutral
     dofs = [min(max(v, lo_dof[i]), hi_dof[i]) for i, v in enumerate(clean)]
     clamped = dofs != pose
-    lo, hi = platform.leg_min - LEG_TOLERANCE, platform.leg_max + LEG_TOLERANCE
+    lo, hi = leg_bounds(platform)
     lengths = one_pose_lengths(platform, dofs)
     violated = not (min(lengths) >= lo and max(lengths) <= hi)
     if trace is not None:

@@ -252,12 +252,6 @@ class App:
             path = view.session.stop_recording().path
             print(f"nvmp: a tab closed while recording; its recording is in {path}", file=sys.stderr)
 
-    def session_for(self, client_id: int) -> Session | None:
-        """The session of a connected client (tests use this)."""
-        with self._views_lock:
-            view = self._views.get(self._session_of_client.get(client_id, -1))
-        return view.session if view else None
-
     @property
     def views(self) -> list[View]:
         with self._views_lock:

@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nvmp.demo_motion import demo_pose
-from nvmp.dofs import DOF_NAMES
 from nvmp.kinematics import positions
-from nvmp.limits import LEG_TOLERANCE
+from nvmp.limits import leg_bounds
 from nvmp.motion import limit_step
 from nvmp.platform import Platform
 from nvmp.playback import Playback
@@ -258,10 +257,6 @@ class Session:
         return self.mode == "normal" and self.machine_state == "demo"
 
 
-def dof_step_label(dof: int) -> str:
-    return f"{DOF_NAMES[dof]} ({'rad' if dof < 3 else 'm'})"
-
-
 @dataclass
 class StepResult:
     """Per-session reports and the batch of scene transforms of one tick (same order)."""
@@ -356,7 +351,8 @@ class Simulation:
                     cycles[i], dml[i], excess[i], factor[i] = c, d, e, f
         input_lengths = p.leg_lengths(commanded)
         ik = p.inverse(shown)
-        out_of_range = (input_lengths < p.leg_min - LEG_TOLERANCE) | (input_lengths > p.leg_max + LEG_TOLERANCE)
+        lo, hi = leg_bounds(p)
+        out_of_range = (input_lengths < lo) | (input_lengths > hi)
         violated = out_of_range.any(axis=1).tolist()
         previous = np.array([s.last.dofs if s.last is not None else np.full(6, np.nan) for s in sessions])
         moved = (previous != shown).any(axis=1).tolist()
