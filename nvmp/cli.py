@@ -166,6 +166,7 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from nvmp.joystick import pygame_backend
     from nvmp.ride import RideError, read_ride
     from nvmp.server import DEMO_RIDE, ServeError, serve
 
@@ -183,6 +184,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return serve(
             platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file,
             ride=ride, play=args.play and ride is not None, recordings=recordings,
+            joystick=None if args.no_joystick else pygame_backend,
+            joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
         )  # fmt: skip
     except ServeError as exc:
         raise CliError(str(exc)) from exc
@@ -267,6 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--recordings", default="recordings", metavar="DIR", help="folder for recordings (default ./recordings)"
     )
+    p.add_argument("--no-joystick", action="store_true", help="no joystick input (pygame/SDL is not started)")
+    p.add_argument(
+        "--joystick-mappings", default="joystick-mappings", metavar="DIR",
+        help="folder for saved joystick mappings, one file per device model (default ./joystick-mappings)",
+    )  # fmt: skip
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser(

@@ -20,13 +20,15 @@ import viser
 from viser import _messages
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.joystick import JoystickService
+from nvmp.joystick_panel import JoystickPanel
 from nvmp.playback import Playback
 from nvmp.recorder import Recorder
 from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
 
-MACHINE_CHOICES = ("keyboard", "demo", "ride file")
+MACHINE_CHOICES = ("keyboard", "demo", "joystick", "ride file")
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
 PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
@@ -63,8 +65,14 @@ illegal pose as it is.
 **Colour coding**: a leg out of range turns red, and the background turns from blue to danger red
 while any leg is (or, with scaling, had to be scaled) out of range.
 
-**Machine state**: keyboard (sliders, hotkeys) or demo (built-in motion). Joystick, ride file and
-network come with their own features.
+**Machine state**: keyboard (sliders, hotkeys), demo (built-in motion), joystick (a device
+plugged into the server, chosen under *Joystick*) or ride file. One drives at a time; switching
+never makes the platform jump.
+
+**Joystick**: pick the device, then edit per axis which DOF it drives (invert, gain, dead zone,
+expo, pedal), the buttons for neutral/park/record/recenter, and position mode (stick = pose) or
+rate mode (stick = velocity). *Save mapping* keeps it for that device model. Unplugged mid-ride,
+the platform holds for a second and then glides to neutral.
 
 **Display**: cabin, model computer, axis triad, leg labels and floor grid each toggle on/off.
 Mouse: drag to orbit, right-drag to pan, wheel to zoom.
@@ -81,6 +89,7 @@ class TraineePanel:
         scene: PlatformScene,
         stats: Callable[[], dict],
         recordings: Path | None = None,
+        joystick: JoystickService | None = None,
     ) -> None:
         self.client, self.session, self.scene, self._stats = client, session, scene, stats
         self.recordings = recordings
@@ -113,6 +122,8 @@ class TraineePanel:
             self.step_m.on_update(lambda e: setattr(session, "step_m", float(self.step_m.value)))
             self.step_rad.on_update(lambda e: setattr(session, "step_rad", float(self.step_rad.value)))
 
+        self.joystick = JoystickPanel(gui, session, joystick, self._notify)
+
         with gui.add_folder("Ride file"):
             self.upload = gui.add_upload_button(f"Upload ride (.ride, .csv; up to {UPLOAD_LIMIT >> 20} MB)")
             self.upload.on_upload(self._upload)
@@ -129,7 +140,7 @@ class TraineePanel:
             self.ride_clock = gui.add_html("")
         with gui.add_folder("Recording"):
             self.record = gui.add_button("Start recording")
-            self.record.on_click(lambda e: self._from_user(e, self._toggle_recording))
+            self.record.on_click(lambda e: self._from_user(e, self.toggle_recording))
             self.download_csv = gui.add_button("Download recording (CSV)", disabled=True)
             self.download_bin = gui.add_button("Download recording (Moog 16-bit)", disabled=True)
             self.download_csv.on_click(lambda e: self._from_user(e, lambda: self._download("csv")))
@@ -253,7 +264,7 @@ class TraineePanel:
             return
         self.session.ride("seek", float(self.seek.value))
 
-    def _toggle_recording(self) -> None:
+    def toggle_recording(self) -> None:
         if self.session.recorder is None:
             if self.recordings is None:
                 self._notify("Recording unavailable", "this server was started without a recordings folder")
@@ -312,6 +323,7 @@ class TraineePanel:
         while self.session.notices:
             self._notify("Notice", self.session.notices.pop(0))
         self._refresh_ride()
+        self.joystick.refresh()
         self._set("pistons", self.pistons, pistons_html(self.session, report))
         self._set("status", self.status, status_html(self.session, report))
         if force or now - self._last_timing >= 1.0:
@@ -382,7 +394,7 @@ def status_html(session: Session, report: FrameReport) -> str:
         ("ride file", session.playback.title if session.playback is not None else "none"),
         ("DOF scaling", scaling),
         ("this frame", frame + (" (excess)" if report.excess else "")),
-        ("machine state", session.machine_state),
+        ("machine state", machine_state_text(session)),
         ("recording", f"{session.recorder.duration_s:.0f} s" if session.recorder is not None else "off"),
         ("colour warning", warning),
         ("display mode", "mono"),
@@ -393,6 +405,17 @@ def status_html(session: Session, report: FrameReport) -> str:
         + "".join(f"<tr><td><b>{html.escape(k)}</b></td><td>{html.escape(v)}</td></tr>" for k, v in rows)
         + "</table>"
     )
+
+
+def machine_state_text(session: Session) -> str:
+    if session.machine_state != "joystick":
+        return session.machine_state
+    if session.joystick_device is not None:
+        mode = session.joystick.mapping.mode if session.joystick is not None else ""
+        return f"joystick: {session.joystick_device.name} ({mode})"
+    if session.joystick_lost is not None:
+        return "joystick: unplugged, holding then to neutral"
+    return "joystick: no device selected"
 
 
 def timing_html(session: Session, stats: dict) -> str:

@@ -17,6 +17,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,8 @@ import numpy as np
 import viser
 
 from nvmp.gui import CAMERA_HOME, TraineePanel
+from nvmp.joystick import JoystickService, pygame_backend
+from nvmp.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.meshes import load_or_build, slug
 from nvmp.platform import Platform
 from nvmp.playback import Playback
@@ -168,6 +171,8 @@ class App:
         ride: Ride | None = None,
         play: bool = False,
         recordings: Path | None = None,
+        joystick: Callable[[], JoystickBackend] | None = pygame_backend,
+        joystick_mappings: Path | None = None,
     ) -> None:
         check_port_free(host, port)
         self.platform = platform
@@ -204,6 +209,13 @@ class App:
         # minute at 30 tabs (measured: a few % of a core).
         gc.collect()
         gc.freeze()
+        # Joystick input (pygame/SDL on its own thread); None: no joystick input at all.
+        self.joystick: JoystickService | None = None
+        if joystick is not None:
+            self.joystick = JoystickService(joystick, joystick_mappings)
+            self.joystick.on_devices(self._joysticks_changed)
+            self.joystick.on_action(self._joystick_action)
+            self.joystick.start()
         self._thread = threading.Thread(target=self._run, name="nvmp-60hz", daemon=True)
         self._thread.start()
 
@@ -232,7 +244,7 @@ class App:
             session.machine_state = "demo"
             session.demo_phase = 37.0 * session.id  # every trainee's demo differs
         scene = PlatformScene(client, self.platform, self.parts)
-        panel = TraineePanel(client, session, scene, lambda: self._summary, self.recordings)
+        panel = TraineePanel(client, session, scene, lambda: self._summary, self.recordings, self.joystick)
         buffer = client._websock_connection.get_message_buffer()
         with self._views_lock:
             self._views[session.id] = View(client, session, scene, panel, buffer)
@@ -247,6 +259,8 @@ class App:
         self.simulation.remove(session_id)
         with self._views_lock:
             view = self._views.pop(session_id, None)
+        if view is not None and self.joystick is not None:
+            self.joystick.release(view.session)  # the device is free for another tab
         if view is not None and view.session.recorder is not None:
             # A tab closed while recording: the file is completed and kept, not lost.
             path = view.session.stop_recording().path
@@ -256,6 +270,23 @@ class App:
     def views(self) -> list[View]:
         with self._views_lock:
             return list(self._views.values())
+
+    def view_of(self, session: object) -> View | None:
+        with self._views_lock:
+            return next((v for v in self._views.values() if v.session is session), None)
+
+    def _joysticks_changed(self, devices: list[DeviceInfo]) -> None:
+        for view in self.views:
+            try:
+                view.panel.joystick.devices_changed(devices)
+            except Exception as exc:  # a tab closing meanwhile
+                print(f"nvmp: joystick list not shown in a tab: {exc!r}", file=sys.stderr)
+
+    def _joystick_action(self, session: Session, action: str) -> None:
+        if action == "record":  # the recorder lives with the panel (it owns the files and downloads)
+            view = self.view_of(session)
+            if view is not None:
+                view.panel.toggle_recording()
 
     # ---- the loop --------------------------------------------------------------------------
     def _run(self) -> None:
@@ -348,29 +379,26 @@ class App:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2)
+        if self.joystick is not None:
+            self.joystick.stop()
         for view in self.views:  # nothing a trainee recorded is lost on shutdown
             if view.session.recorder is not None:
                 view.session.stop_recording()
         self.server.stop()
 
 
-def serve(
-    platform: Platform,
-    host: str,
-    port: int,
-    demo: bool = False,
-    stats_file: Path | None = None,
-    ride: Ride | None = None,
-    play: bool = False,
-    recordings: Path | None = None,
-) -> int:
+def serve(platform: Platform, host: str, port: int, **options: object) -> int:
     """Run until Ctrl+C; prints where to point a browser."""
-    app = App(platform, host, port, demo=demo, stats_file=stats_file, ride=ride, play=play, recordings=recordings)
+    app = App(platform, host, port, **options)
+    ride, recordings = app.ride, app.recordings
     print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
     if ride is not None:
-        print(f"  ride offered to every tab: {ride.title} ({ride.duration_s:.0f} s){', playing' if play else ''}")
+        print(f"  ride offered to every tab: {ride.title} ({ride.duration_s:.0f} s){', playing' if app.play else ''}")
     if recordings is not None:
         print(f"  recordings go to {recordings.resolve()}", flush=True)
+    if app.joystick is not None and app.joystick.unavailable is None:
+        names = ", ".join(d.name for d in app.joystick.devices()) or "none yet (plug one in any time)"
+        print(f"  joysticks: {names}", flush=True)
     if host in ("0.0.0.0", ""):
         for address in lan_addresses():
             print(f"  on the LAN: http://{address}:{port}", flush=True)

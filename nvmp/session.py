@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nvmp.demo_motion import demo_pose
+from nvmp.joystick_device import DeviceInfo, DeviceState
+from nvmp.joystick_mapping import JoystickCommand, Mapping
 from nvmp.kinematics import positions
 from nvmp.limits import leg_bounds
 from nvmp.motion import limit_step
@@ -33,6 +35,9 @@ DEFAULT_STEP_M = 0.05
 DEFAULT_STEP_RAD = 0.05  # 2.9 deg: about the same fraction of the rotational range as 0.05 m of surge
 # "Proceed to neutral" and "Park" move at this fraction of the velocity limits: brisk, not violent.
 RETURN_SPEED = 0.5
+# A joystick unplugged mid-ride: hold the pose this long (a loose cable may come back), then
+# glide to neutral at RETURN_SPEED.
+JOYSTICK_HOLD_S = 1.0
 
 _ids = itertools.count(1)
 
@@ -83,6 +88,12 @@ class Session:
         self.playback: Playback | None = None  # the loaded ride file, if any
         self.recorder = None  # a nvmp.recorder.Recorder while recording
         self.notices: list[str] = []  # problems to tell the trainee (the GUI pops them)
+        # Joystick machine state: the device this platform holds, its latest inputs (set by the
+        # joystick service's thread) and the command that turns them into a target pose.
+        self.joystick: JoystickCommand | None = None
+        self.joystick_device: DeviceInfo | None = None
+        self.joystick_state: DeviceState | None = None
+        self.joystick_lost: tuple[float, np.ndarray] | None = None  # (sim time, pose) at unplug
 
     # ---- park and neutral ------------------------------------------------------------------
     # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
@@ -179,6 +190,8 @@ class Session:
             if state == "keyboard":
                 # Hold where the platform is; it never jumps on a switch.
                 self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            elif state == "joystick" and self.joystick is not None:
+                self.joystick.start(self.pose)  # rate mode integrates on from here
             self.speed = 1.0
             self._leave_park()
 
@@ -189,6 +202,97 @@ class Session:
                     raise ValueError(f"unknown scaling method {method!r}")
                 self.method = method
             self.scaling = bool(on)
+
+    # ---- joystick --------------------------------------------------------------------------
+    def attach_joystick(self, device: DeviceInfo, mapping: Mapping) -> None:
+        """This platform follows `device` from now on, starting from where it is (no jump)."""
+        with self.lock:
+            self.last_input = time.perf_counter()
+            self.joystick = JoystickCommand(self.platform, mapping)
+            self.joystick.start(self.pose)
+            self.joystick_device, self.joystick_state, self.joystick_lost = device, None, None
+            self.machine_state = "joystick"
+            self.speed = 1.0
+            self._leave_park()
+
+    def detach_joystick(self) -> None:
+        """The trainee let go of the device; a joystick machine state holds the pose."""
+        with self.lock:
+            self.joystick_device = self.joystick_state = None
+            self.joystick_lost = None
+            if self.machine_state == "joystick":
+                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+                self.machine_state = "keyboard"
+
+    def joystick_unplugged(self) -> None:
+        """The device vanished: hold the pose, then glide to neutral (see JOYSTICK_HOLD_S)."""
+        with self.lock:
+            device = self.joystick_device
+            self.joystick_device = self.joystick_state = None
+            if device is None:
+                return
+            self.joystick_lost = (self.sim_time, self.pose.copy())
+            self.notices.append(
+                f"Joystick {device.name!r} was unplugged: the platform holds, then returns to neutral. "
+                "Plug it back in and select it to continue."
+            )
+
+    def feed_joystick(self, state: DeviceState) -> list[str]:
+        """New inputs from the device (the joystick service's thread); returns button actions pressed."""
+        with self.lock:
+            previous, self.joystick_state = self.joystick_state, state
+            if self.joystick is None:
+                return []
+            if previous is None or previous.axes != state.axes or previous.buttons != state.buttons:
+                if self.machine_state == "joystick":
+                    self.last_input = time.perf_counter()
+            pressed = []
+            for action, button in self.joystick.mapping.buttons.items():
+                down = button < len(state.buttons) and state.buttons[button]
+                was = previous is not None and button < len(previous.buttons) and previous.buttons[button]
+                if down and not was:
+                    pressed.append(action)
+            return pressed
+
+    def set_joystick_mapping(self, mapping: Mapping) -> None:
+        with self.lock:
+            if self.joystick is not None:
+                self.joystick.mapping = mapping
+
+    def joystick_button(self, action: str) -> None:
+        """A mapped button was pressed (record is the shell's business: it owns the files)."""
+        if action == "park":
+            self.park()
+        elif action == "neutral":
+            with self.lock:
+                if self.joystick is not None and self.joystick.mapping.mode == "rate":
+                    # Rate mode: the integrated pose glides back and the stick keeps control.
+                    self.joystick.reset_to_neutral()
+                    self.speed = RETURN_SPEED
+                    self.last_input = time.perf_counter()
+                    return
+            # Position mode: the stick's centre already is neutral; this hands over to keyboard.
+            self.proceed_to_neutral()
+        elif action == "recenter":
+            with self.lock:
+                if self.joystick is not None and self.joystick_state is not None:
+                    self.joystick.mapping = self.joystick.mapping.recentred(self.joystick_state.axes)
+
+    @property
+    def joystick_driving(self) -> bool:
+        """A device is selected, connected and has reported its inputs."""
+        return self.joystick is not None and self.joystick_device is not None and self.joystick_state is not None
+
+    def _joystick_target(self) -> np.ndarray:
+        if self.joystick is not None and self.joystick_device is not None:
+            return self.joystick.target
+        if self.joystick_lost is not None:
+            lost_at, held = self.joystick_lost
+            if self.sim_time - lost_at < JOYSTICK_HOLD_S:
+                return np.clip(held, self.platform.dof_min, self.platform.dof_max)
+            self.speed = RETURN_SPEED
+            return self.platform.neutral
+        return self.target  # joystick chosen but no device selected yet: hold
 
     # ---- ride files ------------------------------------------------------------------------
     def load_ride(self, playback: Playback, play: bool = False) -> None:
@@ -250,6 +354,8 @@ class Session:
             return demo_pose(self.platform, self.sim_time, self.demo_phase)
         if self.machine_state == "ride file" and self.playback is not None:
             return self.playback.pose()
+        if self.machine_state == "joystick":
+            return self._joystick_target()
         return self.target
 
     @property
@@ -321,6 +427,8 @@ class Simulation:
                 pose[i], velocity[i], speed[i] = s.pose, s.velocity, s.speed
                 if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
                     s.playback.advance(self.dt)
+                elif s.machine_state == "joystick" and s.mode == "normal" and s.joystick_driving:
+                    s.joystick.update(s.joystick_state.axes, self.dt)
                 if s.follows_demo:
                     demo.append(i)  # computed for all demo sessions at once below
                 else:

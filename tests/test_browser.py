@@ -16,7 +16,8 @@ import pytest
 from PIL import Image
 
 from nvmp import Platform
-from nvmp.dofs import HEAVE, PITCH, SURGE
+from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE
+from nvmp.joystick_device import ScriptedBackend
 from nvmp.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
 from nvmp.server import App, ServeError
 from nvmp.session import DEFAULT_STEP_RAD
@@ -33,6 +34,9 @@ ARGS = [
 ]
 # Screenshots the tests take are kept here for a human to look at (not in the repository).
 SHOTS = Path(os.environ.get("NVMP_SCREENSHOTS", "/tmp/nvmp-screenshots"))
+# The server's joystick backend: scripted, so tests plug, move and unplug devices
+# (tests/test_joystick_pygame.py covers the real pygame/SDL backend).
+JOYSTICKS = ScriptedBackend()
 
 
 def free_port() -> int:
@@ -54,7 +58,9 @@ def wait_for(predicate, timeout=20.0, what="condition"):
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     recordings = tmp_path_factory.mktemp("recordings")
-    server = App(Platform.default(), "127.0.0.1", free_port(), verbose=False, recordings=recordings)
+    server = App(
+        Platform.default(), "127.0.0.1", free_port(), verbose=False, recordings=recordings, joystick=lambda: JOYSTICKS
+    )
     yield server
     server.stop()
 
@@ -112,6 +118,12 @@ class Trainee:
             f"an enabled button {text!r}",
         )
         assert clicked
+
+    def choose(self, label, option, timeout=10.0):
+        """Pick `option` in the dropdown labelled `label` (a Mantine select)."""
+        target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
+        self.page.locator(f'[id="{target}"]').click()
+        self.page.locator('[role="option"]', has_text=option).first.click(timeout=timeout * 1000)
 
     def slider_input(self, label):
         target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
@@ -240,7 +252,7 @@ def test_two_tabs_are_independent(app, browser):
 
 def test_busy_port_is_an_error(app):
     with pytest.raises(ServeError, match="cannot listen"):
-        App(Platform.default(), "127.0.0.1", app.port, verbose=False)
+        App(Platform.default(), "127.0.0.1", app.port, verbose=False, joystick=None)
 
 
 def test_share_requests_are_refused_server_side(app):
@@ -300,3 +312,30 @@ def test_bad_uploads_get_one_clear_message(trainee, tmp_path):
     before = trainee.session.sim_time
     time.sleep(0.3)
     assert trainee.session.sim_time > before
+
+
+def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neutral(trainee):
+    p = Platform.default()
+    trainee.settle()
+    trainee.page.get_by_text("Joystick", exact=True).click()  # open the folder
+    trainee.page.wait_for_selector("text=No joystick found", timeout=10_000)
+    stick = JOYSTICKS.plug("Browser test stick", axes=2, buttons=4)
+    try:
+        trainee.choose("Device", f"Browser test stick (#{stick})")
+        s = trainee.session
+        wait_for(lambda: s.machine_state == "joystick" and s.joystick_device is not None, 10, "the device to attach")
+        JOYSTICKS.set_axis(stick, 0, 1.0)  # full right: roll to the software maximum
+        JOYSTICKS.set_button(stick, 2, True)
+        wait_for(lambda: s.pose[ROLL] == pytest.approx(p.dof_max[ROLL]), 10, "the roll")
+        trainee.page.wait_for_selector("text=joystick: Browser test stick (position)", timeout=10_000)
+        trainee.page.wait_for_selector("text=+1.00", timeout=10_000)  # the live view of axis 0
+        trainee.screenshot("joystick.png")
+        JOYSTICKS.unplug(stick)
+        stick = None
+        trainee.page.wait_for_selector("text=was unplugged", timeout=10_000)
+        trainee.page.wait_for_selector("text=joystick: unplugged", timeout=10_000)
+        wait_for(lambda: np.allclose(s.pose, p.neutral, atol=1e-12), 15, "the return to neutral")
+        assert s.machine_state == "joystick"
+    finally:
+        if stick is not None:
+            JOYSTICKS.unplug(stick)

@@ -36,7 +36,7 @@ def test_cli_serve_on_a_busy_port_exits_2(capsys):
 
 def test_loop_runs_at_60_hz_and_writes_stats(tmp_path):
     stats = tmp_path / "stats.json"
-    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False)
+    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False, joystick=None)
     try:
         assert app.url == f"http://127.0.0.1:{app.port}"
         time.sleep(2.5)
