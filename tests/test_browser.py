@@ -139,8 +139,11 @@ class Trainee:
             (SHOTS / name).write_bytes(data)
         return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
 
-    def wait_for_background(self, rgb, name=None, timeout=10.0):
-        """Screenshots until most of the view has the background colour (viser fades the scene in)."""
+    def wait_for_background(self, rgb, name=None, timeout=30.0):
+        """Screenshots until most of the view has the background colour (viser fades the scene in).
+
+        The first page of a run can take well over 10 s to draw its scene in software WebGL when
+        the two cores are busy (seen on a fresh clone with other jobs running)."""
         end = time.monotonic() + timeout
         while True:
             image = self.screenshot()
