@@ -7,6 +7,15 @@ method keeps, and which frames of the input move a DOF faster (velocity) or hard
 than the platform's envelope allows. Pure core: arrays in, a frozen dataclass out, no I/O.
 `plot_analysis` draws the same ride as a PNG (matplotlib, imported only when called).
 
+Dynamics (`nvmp.dynamics`: Newton-Euler on the top body, massless legs): the six axial leg forces
+and the specific force and acceleration at the rider's head along the ride, by default on the
+pose NVMP displays and would send to the hardware, the clamped and **scaled** pose (heuristic when
+it runs, as the simulator's default, else exact); `dynamics_on="input"` uses the clamped pose
+before scaling instead (as the leg-length figures are). Rates for the dynamics are central
+differences centred on each frame (`dynamics.sampled_rates`). Scaling changes the pose by whole
+cycles (the heuristic's cycle k scales by 1 - 0.01 k), so the scaled pose jumps where the cycle
+count changes, and those jumps are real accelerations of what is displayed: compare both.
+
 Velocity and acceleration are backward (causal) finite differences at the ride rate:
 v[k] = (x[k] - x[k-1]) * rate for frames k >= 1, a[k] = (v[k] - v[k-1]) * rate for k >= 2. They
 are what the platform is asked to do when frame k arrives, so a ride with a step shows a huge
@@ -28,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS, as_dofs
+from nvmp.dynamics import STANDARD_GRAVITY, backward_differences, sampled_rates, solve_dynamics
 from nvmp.limits import clamp_dofs, leg_bounds
 from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT, scale
 
@@ -44,6 +54,9 @@ ENVELOPE_TOLERANCE = 1e-9
 PLOT_DECIMATE_ABOVE = 20_000
 
 Progress = Callable[[int, int], object]
+DYNAMICS_ON = ("scaled", "input")
+# Fields holding one value per axis (x, y, z of the rider frame): keyed by axis in to_dict.
+_AXIS_FIELDS = ("head_specific_force_axis_min_g", "head_specific_force_axis_max_g")
 
 
 @dataclass(frozen=True)
@@ -80,6 +93,28 @@ class RideAnalysis:
     first_acceleration_exceed: tuple[int | None, ...]
     peak_velocity: tuple[float, ...]  # signed value of the largest magnitude (0 without frames)
     peak_acceleration: tuple[float, ...]
+    # Dynamics along the ride (nvmp.dynamics), on the pose named by `dynamics_pose`. Leg forces in
+    # N, + pushes the platform away from the base; None without frames (or all singular).
+    dynamics_pose: str  # "heuristic" / "exact" (the scaled pose) or "input" (clamped, before scaling)
+    leg_force_max: tuple[float | None, ...]
+    leg_force_max_frame: tuple[int | None, ...]
+    leg_force_min: tuple[float | None, ...]
+    leg_force_min_frame: tuple[int | None, ...]
+    leg_force_limit_frames: tuple[int, ...]  # per leg, frames beyond its force limits
+    force_limit_frames: int  # frames with some leg beyond the force limits
+    force_limit_first_frame: int | None
+    force_limits: tuple[float, float]  # (min, max) N, from the platform's [dynamics]
+    singular_frames: int  # frames where the legs cannot hold the platform (forces undefined)
+    # At the rider's head: specific force (what the rider feels, 1 g up at rest) in g, rider frame
+    # (x forward, y left, z up), and the head's acceleration in m/s^2.
+    head_specific_force_max_g: float | None  # largest magnitude
+    head_specific_force_max_frame: int | None
+    head_specific_force_min_g: float | None  # smallest magnitude (1 g sitting still)
+    head_specific_force_min_frame: int | None
+    head_specific_force_axis_min_g: tuple[float | None, ...]  # per axis x, y, z
+    head_specific_force_axis_max_g: tuple[float | None, ...]
+    head_acceleration_max: float | None  # m/s^2, magnitude (0 at rest)
+    head_acceleration_max_frame: int | None
     # What produced the numbers.
     mlimit: float = MLIMIT
     cycle_budget: int = CYCLE_BUDGET
@@ -102,6 +137,8 @@ class RideAnalysis:
                 value = dict(zip(self.leg_letters, value, strict=True))
             elif f.name.startswith(("velocity_", "acceleration_", "first_", "peak_")):
                 value = dict(zip(DOF_NAMES, value, strict=True))
+            elif f.name in _AXIS_FIELDS:
+                value = dict(zip("xyz", value, strict=True))
             out[f.name] = _plain(value)
         out["violated_fraction"] = self.violated_fraction
         return out
@@ -132,6 +169,7 @@ def analyze(
     chunk: int | None = None,
     progress: Progress | None = None,
     methods: Sequence[str] = METHODS,
+    dynamics_on: str = "scaled",
 ) -> RideAnalysis:
     """Analyze a ride: DOFs (frames, 6) in NVMP order, sampled at `rate_hz`.
 
@@ -139,8 +177,10 @@ def analyze(
     `progress(done_frames, total_frames)` is called after each chunk. `methods` chooses the
     scaling methods to run ("heuristic" gives the Table 1 columns, "exact" the motion it keeps);
     a method left out leaves its fields None. Non-finite DOFs are treated as scaling treats them
-    (NaN becomes neutral). A 45-minute ride (162,000 frames) takes 0.15-0.5 s with both methods,
-    most of it the exact method.
+    (NaN becomes neutral). `dynamics_on` is the pose the leg forces and the rider's head are
+    computed on: "scaled" (what NVMP displays: the heuristic's result if it runs, else the exact
+    method's) or "input" (clamped, before scaling). A 45-minute ride (162,000 frames) takes
+    0.3-0.8 s with both methods, most of it the exact method and the dynamics.
     """
     methods = tuple(methods)
     if not methods or any(m not in METHODS for m in methods):
@@ -149,6 +189,8 @@ def analyze(
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz}")
     if not 0 < mlimit <= 1:
         raise ValueError(f"mlimit must be in (0, 1], got {mlimit}")
+    if dynamics_on not in DYNAMICS_ON:
+        raise ValueError(f"dynamics_on must be one of {', '.join(DYNAMICS_ON)}, got {dynamics_on!r}")
     chunk = CHUNK if chunk is None else int(chunk)
     if chunk < 1:
         raise ValueError(f"chunk must be at least 1 frame, got {chunk}")
@@ -159,6 +201,8 @@ def analyze(
         raise ValueError(f"expected a ride of shape (frames, 6), got {ride.shape}")
     n = ride.shape[0]
     heuristic, exact = "heuristic" in methods, "exact" in methods
+    shown_method = "heuristic" if heuristic else "exact"
+    shown = np.empty((n, 6))  # the pose the dynamics run on
 
     lo_leg, hi_leg = leg_bounds(platform)
     violated = excess = clamped = cycles_max = cycles_sum = 0
@@ -169,6 +213,10 @@ def analyze(
         part = ride[start : start + chunk]
         results = {m: scale(platform, part, m, mlimit=mlimit, cycle_budget=cycle_budget) for m in methods}
         first = results[methods[0]]
+        if dynamics_on == "scaled":
+            shown[start : start + chunk] = results[shown_method].dofs
+        else:
+            shown[start : start + chunk] = clamp_dofs(platform, part)
         idx = np.flatnonzero(first.violated)
         clamped += int(np.count_nonzero(first.clamped))
         violated += idx.size
@@ -200,6 +248,7 @@ def analyze(
     keep_h = (mean(kept_h) if violated else 1.0) if heuristic else None
     keep_e = (mean(kept_e) if violated else 1.0) if exact else None
     env = _envelope(platform, ride, rate_hz)
+    dyn = _dynamics_summary(platform, shown, rate_hz)
     return RideAnalysis(
         title=title,
         frames=n,
@@ -221,8 +270,51 @@ def analyze(
         cycle_budget=int(cycle_budget),
         methods=methods,
         leg_letters=tuple(platform.letters),
+        dynamics_pose=shown_method if dynamics_on == "scaled" else "input",
         **env,
+        **dyn,
     )
+
+
+def ride_dynamics(platform: Platform, shown: np.ndarray, rate_hz: float) -> tuple:
+    """(LegForces, RiderHead) along a ride of poses (frames, 6), rates by central differences."""
+    rates, accels = sampled_rates(shown, rate_hz)
+    return solve_dynamics(platform, shown, rates, accels)
+
+
+def _dynamics_summary(platform: Platform, shown: np.ndarray, rate_hz: float) -> dict:
+    """The dynamics fields of RideAnalysis for the poses `shown` (frames, 6)."""
+    n = shown.shape[0]
+    legs, head = ride_dynamics(platform, shown, rate_hz)
+    over = legs.over_limit
+    any_over = over.any(axis=1)
+    out: dict = {
+        "force_limits": (legs.force_min, legs.force_max),
+        "leg_force_limit_frames": tuple(int(c) for c in np.count_nonzero(over, axis=0)),
+        "force_limit_frames": int(np.count_nonzero(any_over)),
+        "force_limit_first_frame": int(np.argmax(any_over)) if any_over.any() else None,
+        "singular_frames": int(np.count_nonzero(legs.singular)),
+    }
+    f = legs.forces
+    valid = ~np.isnan(f)
+    for name, pick, fill in (("max", np.argmax, -np.inf), ("min", np.argmin, np.inf)):
+        frames = pick(np.where(valid, f, fill), axis=0) if n else np.zeros(6, dtype=np.int64)
+        ok = valid.any(axis=0) if n else np.zeros(6, dtype=bool)
+        out[f"leg_force_{name}"] = tuple(float(f[k, i]) if ok[i] else None for i, k in enumerate(frames))
+        out[f"leg_force_{name}_frame"] = tuple(int(k) if ok[i] else None for i, k in enumerate(frames))
+    g = head.specific_force_rider / STANDARD_GRAVITY
+    magnitude = np.sqrt((g * g).sum(axis=1))
+    accel = np.sqrt((head.acceleration**2).sum(axis=1))
+    for value, frame, values, pick in (
+        ("head_specific_force_max_g", "head_specific_force_max_frame", magnitude, np.argmax),
+        ("head_specific_force_min_g", "head_specific_force_min_frame", magnitude, np.argmin),
+        ("head_acceleration_max", "head_acceleration_max_frame", accel, np.argmax),
+    ):
+        k = int(pick(values)) if n else None
+        out[value], out[frame] = (None if k is None else float(values[k])), k
+    out["head_specific_force_axis_min_g"] = tuple(float(v) for v in g.min(axis=0)) if n else (None,) * 3
+    out["head_specific_force_axis_max_g"] = tuple(float(v) for v in g.max(axis=0)) if n else (None,) * 3
+    return out
 
 
 def input_rates(platform: Platform, dofs: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -240,15 +332,7 @@ def _rates(platform: Platform, dofs: np.ndarray, rate_hz: float) -> tuple[np.nda
     x = np.array(np.asarray(dofs, dtype=np.float64).T, order="C")
     if np.isnan(x).any():
         x = np.where(np.isnan(x), platform.neutral[:, None], x)
-    with np.errstate(over="ignore", invalid="ignore"):
-        velocity = np.diff(x, axis=1)
-        velocity *= rate_hz
-        acceleration = np.diff(velocity, axis=1)
-        acceleration *= rate_hz
-    for values in (velocity, acceleration):
-        if not np.isfinite(values.sum()):  # infinite input only; inf - inf counts as no rate
-            np.nan_to_num(values, copy=False, nan=0.0, posinf=np.inf, neginf=-np.inf)
-    return velocity, acceleration
+    return backward_differences(x, rate_hz)
 
 
 def envelope_exceedances(platform: Platform, dofs: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -304,15 +388,17 @@ def plot_analysis(
     title: str = "",
     analysis: RideAnalysis | None = None,
 ) -> None:
-    """Draw a ride as a PNG at `path`: DOFs, leg lengths against the limits, and dml, over time.
+    """Draw a ride as a PNG at `path`: DOFs, leg lengths and forces against the limits, and dml, over time.
 
     Panels on one time axis (seconds; minutes for rides over 5 minutes): rotations (rad) and
     translations (m) of the input, the heuristic's scaled values dashed where they differ, an x
     where a run of frames beyond the velocity/acceleration envelope starts; the six leg lengths
     after clamping and before scaling, in the platform's leg colours, with leg_min/leg_max and the
-    violated frames shaded; the heuristic's dml per frame. Rides over 20,000 frames are drawn as a
-    min/max envelope per pixel column, so no peak is hidden (legs then as a grey band of all six,
-    each leg in its colour where it is beyond a limit). `analysis` (from `analyze`) supplies the
+    violated frames shaded; the six axial leg forces (kN, + pushes) on the analysis'
+    `dynamics_pose`, with the actuator force limits; the heuristic's dml per frame. Rides over
+    20,000 frames are drawn as a min/max envelope per pixel column, so no peak is hidden (leg
+    lengths then as a grey band of all six, each leg in its colour where it is beyond a limit;
+    leg forces as a band per leg). `analysis` (from `analyze`) supplies the
     summary line and the scaling parameters; it is computed when not given.
     """
     # The Agg canvas directly, never pyplot: no global backend state, safe inside a server.
@@ -344,9 +430,9 @@ def plot_analysis(
     tb = t[::bucket]
     dot = "o" if n < 3 else None  # a line of one or two points would not show
 
-    fig = Figure(figsize=(13, 10.5), layout="constrained")
+    fig = Figure(figsize=(13, 12.5), layout="constrained")
     FigureCanvasAgg(fig)
-    ax_rot, ax_lin, ax_leg, ax_dml = fig.subplots(4, 1, sharex=True, height_ratios=(1, 1, 1.35, 0.75))
+    ax_rot, ax_lin, ax_leg, ax_force, ax_dml = fig.subplots(5, 1, sharex=True, height_ratios=(1, 1, 1.35, 1.1, 0.75))
     legend = {"loc": "upper left", "bbox_to_anchor": (1.005, 1), "fontsize": 9, "frameon": False}
 
     # Scaled values where they differ from the input, one frame either side so that the dashed
@@ -432,6 +518,34 @@ def plot_analysis(
     high = max(float(np.nanmax(lengths)), platform.leg_max) if n else platform.leg_max
     ax_leg.set_ylim(low - 0.05 * span, high + 0.05 * span)
 
+    if analysis.dynamics_pose == "input":
+        pose = clean
+    elif analysis.dynamics_pose == "exact":
+        pose = scale(platform, ride, "exact").dofs
+    else:
+        pose = result.dofs
+    kilo = ride_dynamics(platform, pose, rate_hz)[0].forces / 1000.0
+    force_handles = []
+    for k, letter in enumerate(platform.letters):
+        color = platform.colors[k]
+        if bucket == 1:
+            ax_force.plot(t, kilo[:, k], color=color, lw=1.1, marker=dot)
+        else:
+            lo, hi = _column_range(kilo[:, k], bucket)
+            ax_force.fill_between(tb, lo, hi, color=color, alpha=0.35, lw=0.6)
+        force_handles.append(Line2D([], [], color=color, lw=2, label=f"leg {letter}"))
+    f_lo, f_hi = (v / 1000.0 for v in analysis.force_limits)
+    for value in (f_lo, f_hi):
+        ax_force.axhline(value, color="black", lw=1.2, ls="--", zorder=3)
+    force_handles.append(Line2D([], [], color="black", lw=1.2, ls="--", label=f"force limits\n{f_lo:+g}, {f_hi:+g} kN"))
+    ax_force.legend(handles=force_handles, **legend)
+    ax_force.set_ylabel(f"leg force (kN), + pushes\n{_pose_label(analysis.dynamics_pose)}", fontsize=9)
+    ax_force.grid(alpha=0.3)
+    finite = kilo[np.isfinite(kilo)]
+    low = min(float(finite.min()), f_lo) if finite.size else f_lo
+    high = max(float(finite.max()), f_hi) if finite.size else f_hi
+    ax_force.set_ylim(low - 0.05 * (high - low), high + 0.05 * (high - low))
+
     dml = result.dml
     dy = dml if bucket == 1 else _column_range(dml, bucket)[1]
     tx = t if bucket == 1 else tb
@@ -493,7 +607,20 @@ def _summary(a: RideAnalysis) -> str:
         hits = [f"{DOF_NAMES[i]} {c:,}" for i, c in enumerate(counts) if c]
         if hits:
             lines.append(f"frames beyond the {name} limit: {', '.join(hits)}")
+    top = [v for v in a.leg_force_max if v is not None]
+    bottom = [v for v in a.leg_force_min if v is not None]
+    if top and a.head_specific_force_max_g is not None:
+        lines.append(
+            f"{_pose_label(a.dynamics_pose)}: leg forces {min(bottom) / 1000:+.1f} .. {max(top) / 1000:+.1f} kN, "
+            f"{a.force_limit_frames:,} frames beyond the force limits;  rider head: specific force "
+            f"{a.head_specific_force_min_g:.2f} .. {a.head_specific_force_max_g:.2f} g, "
+            f"acceleration max {a.head_acceleration_max:.1f} m/s^2"
+        )
     return "\n".join(lines)
+
+
+def _pose_label(dynamics_pose: str) -> str:
+    return "input pose (clamped)" if dynamics_pose == "input" else f"{dynamics_pose}-scaled pose"
 
 
 def paper_number(value: float | None, digits: int) -> str:

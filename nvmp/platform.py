@@ -16,6 +16,7 @@ import numpy as np
 
 from nvmp import kinematics, limits
 from nvmp.dofs import as_dofs
+from nvmp.dynamics import Dynamics, leg_forces
 
 DEFAULT_PLATFORM_FILE = "moog_6dof2000e.toml"
 
@@ -58,6 +59,9 @@ class Platform:
     # Ride-file layout defaults for this platform ([ride] table: byte_order, channel_order, header,
     # rate_hz, span); nvmp.ride.RideLayout.from_dict validates it. Empty: NVMP's defaults.
     ride_layout: dict = field(default_factory=dict)
+    # Masses, inertias, rider head and leg force limits ([dynamics] table; nvmp.dynamics has the
+    # model and the documented default assumptions). None: the defaults.
+    dynamics: Dynamics = field(default_factory=Dynamics)
     # Derived once, used on every frame.
     _leg_map: np.ndarray = field(init=False, repr=False)
     characteristic_length: float = field(init=False, repr=False)
@@ -73,6 +77,8 @@ class Platform:
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "letters", tuple(self.letters))
         object.__setattr__(self, "colors", tuple(self.colors))
+        if self.dynamics is None:
+            object.__setattr__(self, "dynamics", Dynamics())
         object.__setattr__(self, "_leg_map", kinematics._leg_map(self))
         radius = float(np.mean(np.linalg.norm(self.platform_joints[:, :2], axis=1)))
         object.__setattr__(self, "characteristic_length", radius if radius > 0 else 1.0)
@@ -156,6 +162,8 @@ class Platform:
                 "velocity": per_dof(self.velocity_min, self.velocity_max),
                 "acceleration": per_dof(self.acceleration_min, self.acceleration_max),
             },
+            "dynamics": self.dynamics.to_dict(),
+            "neutral_leg_forces": leg_forces(self, self.neutral).forces.tolist(),
             "neutral_leg_lengths": self.leg_lengths(self.neutral).tolist(),
             "park_leg_lengths": self.leg_lengths(self.park).tolist(),
         }

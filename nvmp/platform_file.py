@@ -25,6 +25,18 @@ Format (units SI, DOFs in NVMP order roll, pitch, yaw, heave, surge, sway):
     velocity = [-0.5236, 0.5236]    # rad/s or m/s
     acceleration = [-8.73, 8.73]    # rad/s^2 or m/s^2
 
+    [dynamics]                      # optional, and so is each field; defaults in nvmp/dynamics.py
+    flying_frame_mass = 150.0       # kg, the moving frame carrying the top joints
+    flying_frame_com = [0.0, 0.0, 0.05]            # m, its centre of mass, platform frame
+    flying_frame_inertia = [[18.1, 0, 0], ...]     # kg m^2 about that COM, platform axes: a
+                                                   # symmetric positive definite 3x3 matrix, or
+                                                   # [Ixx, Iyy, Izz] for principal axes along x, y, z
+    payload_mass = 400.0            # kg, cabin + rider; payload_com, payload_inertia likewise
+    rider_head = [0.0, 0.0, 1.1]    # m, the rider's head (inner ear), platform frame
+    leg_force = [-1e4, 1e4]         # N, actuator limits [min, max] of the axial leg force,
+                                    # + pushes the platform away from the base, - pulls
+    gravity = 9.80665               # m/s^2
+
 Every problem raises PlatformFileError with the file and the field, e.g.
 "my.toml: joints.base[3]: expected 3 finite numbers, got [0.1, 'x', 0.2]".
 """
@@ -39,10 +51,20 @@ from pathlib import Path
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES
+from nvmp.dynamics import Dynamics, RigidBody
 from nvmp.kinematics import condition_number
 from nvmp.platform import Platform
 
-_TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits", "ride"}
+_TOP_KEYS = {"name", "description", "home_height", "legs", "joints", "poses", "limits", "ride", "dynamics"}
+_BODIES = ("flying_frame", "payload")
+_DYNAMICS_KEYS = {f"{b}_{k}" for b in _BODIES for k in ("mass", "com", "inertia")} | {
+    "rider_head",
+    "leg_force",
+    "gravity",
+}
+# Relative tolerance of the inertia checks (symmetry, triangle inequality): TOML round-trips
+# floats exactly, so this only absorbs the rounding of a matrix computed elsewhere.
+_INERTIA_TOLERANCE = 1e-9
 _RIDE_KEYS = {"byte_order", "channel_order", "header", "rate_hz", "span"}
 _COLOR = re.compile(r"^#[0-9a-fA-F]{6}$")
 
@@ -126,6 +148,55 @@ class _Reader:
             raise self.fail(field, f"expected six different values, got {value!r}")
         return tuple(value)
 
+    def positive(self, doc: dict, key: str, field: str, default: float, strict: bool = True) -> float:
+        if key not in doc:
+            return default
+        value = self.number(doc, key, field)
+        if not (value > 0 if strict else value >= 0):
+            raise self.fail(field, f"must be {'>' if strict else '>='} 0, got {value!r}")
+        return value
+
+    def inertia(self, value: object, field: str) -> np.ndarray:
+        if isinstance(value, list) and len(value) == 3 and not any(isinstance(v, list) for v in value):
+            matrix = np.diag(self.vector(value, 3, field))
+        elif isinstance(value, list) and len(value) == 3:
+            matrix = np.stack([self.vector(row, 3, f"{field}[{i}]") for i, row in enumerate(value)])
+        else:
+            raise self.fail(field, f"expected a 3x3 matrix or 3 principal moments (kg m^2), got {value!r}")
+        scale = float(np.abs(matrix).max())
+        if np.abs(matrix - matrix.T).max() > _INERTIA_TOLERANCE * scale:
+            raise self.fail(field, f"must be symmetric, got {matrix.tolist()}")
+        moments = np.linalg.eigvalsh((matrix + matrix.T) / 2)
+        if not moments[0] > 0:
+            raise self.fail(field, f"must be positive definite, got principal moments {moments.tolist()}")
+        if moments[2] > (moments[0] + moments[1]) * (1 + _INERTIA_TOLERANCE):
+            raise self.fail(
+                field,
+                f"not a rigid body's inertia: the largest principal moment {moments[2]!r} exceeds the sum "
+                f"of the other two {moments[:2].tolist()}",
+            )
+        return matrix
+
+    def dynamics(self, table: dict) -> Dynamics:
+        default = Dynamics()
+        bodies = []
+        for name in _BODIES:
+            base: RigidBody = getattr(default, name)
+            mass = self.positive(table, f"{name}_mass", f"dynamics.{name}_mass", base.mass)
+            key = f"{name}_com"
+            com = self.vector(table[key], 3, f"dynamics.{key}") if key in table else base.com
+            key = f"{name}_inertia"
+            inertia = self.inertia(table[key], f"dynamics.{key}") if key in table else base.inertia
+            bodies.append(RigidBody(mass, com, inertia))
+        head = self.vector(table["rider_head"], 3, "dynamics.rider_head") if "rider_head" in table else default.head
+        lo, hi = default.force_min, default.force_max
+        if "leg_force" in table:
+            lo, hi = self.vector(table["leg_force"], 2, "dynamics.leg_force")
+            if not lo < 0 < hi:
+                raise self.fail("dynamics.leg_force", f"need min < 0 < max (N, + pushes), got {[lo, hi]}")
+        gravity = self.positive(table, "gravity", "dynamics.gravity", default.gravity, strict=False)
+        return Dynamics(bodies[0], bodies[1], head, lo, hi, gravity)
+
     def platform(self, doc: dict) -> Platform:
         for extra in sorted(set(doc) - _TOP_KEYS):
             raise self.fail(extra, f"unknown field (expected one of: {', '.join(sorted(_TOP_KEYS))})")
@@ -171,6 +242,7 @@ class _Reader:
         ride_layout = {}
         if "ride" in doc:
             ride_layout = dict(self.table(doc, "ride", "", _RIDE_KEYS))
+        dynamics = self.dynamics(self.table(doc, "dynamics", "", _DYNAMICS_KEYS)) if "dynamics" in doc else Dynamics()
         try:
             platform = Platform(
                 name=name, description=description, base_joints=base, platform_joints=top,
@@ -179,6 +251,7 @@ class _Reader:
                 velocity_min=bounds["velocity"][0], velocity_max=bounds["velocity"][1],
                 acceleration_min=bounds["acceleration"][0], acceleration_max=bounds["acceleration"][1],
                 neutral=neutral, park=park, letters=letters, colors=colors, ride_layout=ride_layout,
+                dynamics=dynamics,
             )  # fmt: skip
         except np.linalg.LinAlgError as exc:
             raise self.fail("joints", f"degenerate geometry: {exc}") from exc
@@ -256,4 +329,18 @@ def dumps_platform(platform: Platform, header: str = "") -> str:
             f"velocity = {_vec([platform.velocity_min[i], platform.velocity_max[i]])}",
             f"acceleration = {_vec([platform.acceleration_min[i], platform.acceleration_max[i]])}",
         ]
+    dyn = platform.dynamics
+    lines += ["", "[dynamics]"]
+    for name, what in (("flying_frame", "flying frame"), ("payload", "payload (cabin + rider)")):
+        body = getattr(dyn, name)
+        lines += [
+            f"{name}_mass = {_num(body.mass)}  # kg, {what}",
+            f"{name}_com = {_vec(body.com)}  # m, platform frame",
+            f"{name}_inertia = [{', '.join(_vec(row) for row in body.inertia)}]  # kg m^2 about the COM",
+        ]
+    lines += [
+        f"rider_head = {_vec(dyn.head)}  # m, platform frame",
+        f"leg_force = {_vec([dyn.force_min, dyn.force_max])}  # N, actuator limits; + pushes the platform away",
+        f"gravity = {_num(dyn.gravity)}  # m/s^2",
+    ]
     return "\n".join(lines) + "\n"

@@ -15,8 +15,9 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from nvmp.analysis import RideAnalysis, analyze, format_duration, paper_number
+from nvmp.analysis import DYNAMICS_ON, RideAnalysis, analyze, format_duration, paper_number
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.dynamics import STANDARD_GRAVITY
 from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT
 
 # Rides longer than this get a progress bar (on a terminal).
@@ -31,7 +32,11 @@ average dynamic move limit dml (average over the violated frames). Then the moti
 method keeps (mean over the violated frames: "exact" keeps more than the paper's heuristic), the
 frames per leg beyond its minimum (short) or maximum (long), and the frames where a DOF of the
 input moves faster or accelerates harder than the platform's envelope allows (the hardware would
-fault there; frame numbers count from 0, time = frame / rate)."""
+fault there; frame numbers count from 0, time = frame / rate). Last the dynamics (Newton-Euler on
+the moving platform with massless legs, masses from the platform file's [dynamics] table): each
+leg's largest and smallest axial force (+ pushes the platform away from the base), the frames
+beyond the actuator force limits, and at the rider's head the specific force (what the rider
+feels: 1 g up at rest) and the acceleration; on the scaled pose NVMP displays (--dynamics-on)."""
 
 ANALYZE_EPILOG = """\
 A ride that cannot be read gets one line "nvmp: FILE: problem" on stderr; the other rides are
@@ -77,6 +82,13 @@ def add_analyze_parser(subparsers: argparse._SubParsersAction, common_parent: ar
         default=CYCLE_BUDGET,
         metavar="N",
         help=f"heuristic cycles per frame before it counts as excess (default {CYCLE_BUDGET})",
+    )
+    p.add_argument(
+        "--dynamics-on",
+        choices=DYNAMICS_ON,
+        default="scaled",
+        help="pose the leg forces and the rider's head are computed on: scaled (default; what NVMP displays, "
+        "the heuristic's unless --method exact) or input (clamped, before scaling)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr for long rides")
     add_layout_options(p)
@@ -228,7 +240,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         try:
             result = analyze(
                 platform, ride.dofs, ride.rate_hz, ride.title, mlimit=args.mlimit, cycle_budget=args.cycle_budget,
-                progress=bar, methods=methods,
+                progress=bar, methods=methods, dynamics_on=getattr(args, "dynamics_on", "scaled"),
             )  # fmt: skip
         finally:
             if bar is not None:
@@ -384,8 +396,56 @@ def ride_details(platform: object, path: str, a: RideAnalysis, plot: str | None 
                 f"    {DOF_NAMES[i]:5s} {counts[i]:,} frames, first frame {first} (t {when}), "
                 f"peak {peaks[i]:+.3g} {unit} (limits {_limits(lo[i], hi[i])})"
             )
+    out.extend(dynamics_details(a))
     if plot is not None:
         out.append(f"  plot: {plot}")
+    return out
+
+
+def dynamics_details(a: RideAnalysis) -> list[str]:
+    """Leg forces, force-limit hits and the rider's head, for the lines under the table."""
+    pose = (
+        "the input pose (clamped, before scaling)"
+        if a.dynamics_pose == "input"
+        else f"the {a.dynamics_pose}-scaled pose"
+    )
+    lo, hi = a.force_limits
+    out = [f"  leg forces on {pose} (N, + pushes the platform away from the base; limits {lo:+,.0f} .. {hi:+,.0f}):"]
+    if all(v is None for v in a.leg_force_max):
+        out.append("    none (no frames)" if not a.frames else "    none (every pose singular)")
+        return out
+    for k, letter in enumerate(a.leg_letters):
+        parts = []
+        for name, value, frame in (
+            ("max", a.leg_force_max[k], a.leg_force_max_frame[k]),
+            ("min", a.leg_force_min[k], a.leg_force_min_frame[k]),
+        ):
+            parts.append(f"{name} {value:+8,.0f} (frame {frame}, t {_when(frame / a.rate_hz)})")
+        out.append(f"    {letter}  " + "   ".join(parts))
+    if a.force_limit_frames:
+        legs = ", ".join(f"{leg} {c:,}" for leg, c in zip(a.leg_letters, a.leg_force_limit_frames, strict=True) if c)
+        first = a.force_limit_first_frame
+        out.append(
+            f"  beyond the leg force limits: {a.force_limit_frames:,} frames ({legs}), first frame {first} "
+            f"(t {_when(first / a.rate_hz)})"
+        )
+    else:
+        out.append("  leg forces: within the limits")
+    if a.singular_frames:
+        out.append(f"  singular poses (the legs cannot hold the platform; no forces): {a.singular_frames:,} frames")
+    lo_g, hi_g = a.head_specific_force_axis_min_g, a.head_specific_force_axis_max_g
+    axes = ", ".join(f"{axis} {lo_g[i]:+.2f} .. {hi_g[i]:+.2f}" for i, axis in enumerate("xyz"))
+    out.append(
+        f"  rider head: specific force (what the rider feels, 1 g up at rest) {a.head_specific_force_min_g:.2f} .. "
+        f"{a.head_specific_force_max_g:.2f} g (max at frame {a.head_specific_force_max_frame}, "
+        f"t {_when(a.head_specific_force_max_frame / a.rate_hz)})"
+    )
+    out.append(f"    per axis (x forward, y left, z up), g: {axes}")
+    peak, frame = a.head_acceleration_max, a.head_acceleration_max_frame
+    out.append(
+        f"    acceleration max {peak:.2f} m/s^2 ({peak / STANDARD_GRAVITY:.2f} g) at frame {frame} "
+        f"(t {_when(frame / a.rate_hz)})"
+    )
     return out
 
 

@@ -202,7 +202,10 @@ Sources ([S] stated, [D] derived, [A] assumed; see ../shared/reference/domain.md
 - limits.*: the 6DOF2000E envelope (excursion, velocity, acceleration) as stated by two
   independent open-source drivers; heave range is neutral +-0.178 m [S].
 - legs A-F counter-clockwise seen from above; A is the leg whose base joint comes first
-  counter-clockwise from the front (+X) [A]."""
+  counter-clockwise from the front (+X) [A].
+- dynamics: Moog publishes no mass data, so every value is assumed [A], reasoned in
+  nvmp/dynamics.py: flying frame 150 kg, payload (cabin + rider) 400 kg with its COM 0.6 m above
+  the joint plane, rider head 1.1 m above it, leg force limits -10/+10 kN (+ pushes)."""
 
 
 def main() -> int:

@@ -22,6 +22,7 @@ from nvmp.analysis import (
     plot_analysis,
 )
 from nvmp.dofs import HEAVE, ROLL, SURGE
+from nvmp.dynamics import leg_forces
 from nvmp.scaling import heuristic_trace, scale
 
 P = Platform.default()
@@ -248,6 +249,83 @@ def test_nan_counts_as_neutral():
     assert a.violated == 99 and a.velocity_exceed_frames[SURGE] == 4
 
 
+# ---- dynamics ----------------------------------------------------------------------------------
+STATIC = 1436.4890275  # N per leg at neutral for the default 550 kg (tests/test_dynamics.py)
+
+
+def test_dynamics_of_a_still_ride():
+    a = analyze(P, still(120))
+    assert a.dynamics_pose == "heuristic" and a.singular_frames == 0
+    np.testing.assert_allclose(a.leg_force_max, STATIC, rtol=1e-9)
+    np.testing.assert_allclose(a.leg_force_min, STATIC, rtol=1e-9)
+    assert a.force_limits == (-10000.0, 10000.0) and a.force_limit_frames == 0 and a.force_limit_first_frame is None
+    assert a.leg_force_limit_frames == (0,) * 6
+    assert a.head_specific_force_max_g == pytest.approx(1.0, abs=1e-12)
+    assert a.head_specific_force_min_g == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(a.head_specific_force_axis_min_g, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(a.head_specific_force_axis_max_g, [0, 0, 1], atol=1e-12)
+    assert a.head_acceleration_max == 0.0
+
+
+def test_dynamics_of_a_heave_sinusoid():
+    t = np.arange(600) / 60
+    ride = still(600)
+    ride[:, HEAVE] += 0.05 * np.sin(2 * np.pi * t)  # 1 Hz, 0.05 m: peak acceleration 1.97 m/s^2
+    a = analyze(P, ride)
+    peak = 0.05 * (2 * np.pi) ** 2
+    assert a.head_acceleration_max == pytest.approx(peak, rel=2e-3)
+    assert a.head_specific_force_max_g == pytest.approx(1 + peak / G, rel=2e-3)
+    assert a.head_specific_force_min_g == pytest.approx(1 - peak / G, rel=2e-3)
+    assert a.head_specific_force_max_frame % 60 == 45  # the bottom of each cycle: t = 0.75 s
+    # Each frame's forces are its static ones times (g + a) / g, a the sampled heave acceleration
+    # (lower down the legs lean more, so the static forces themselves grow toward the bottom).
+    for frames, values in ((a.leg_force_max_frame, a.leg_force_max), (a.leg_force_min_frame, a.leg_force_min)):
+        k = frames[0]
+        accel = (ride[k + 1, HEAVE] - 2 * ride[k, HEAVE] + ride[k - 1, HEAVE]) * 3600
+        static = leg_forces(P, ride[k]).forces
+        np.testing.assert_allclose(values, static * (G + accel) / G, rtol=1e-9)
+    assert a.leg_force_max_frame[0] % 60 == 45 and a.leg_force_min_frame[0] % 60 == 15
+
+
+def test_frames_beyond_the_force_limits():
+    from nvmp.dynamics import Dynamics
+
+    fields = {f: getattr(P, f) for f, spec in Platform.__dataclass_fields__.items() if spec.init}
+    weak = Platform(**{**fields, "dynamics": Dynamics(force_min=-1000.0, force_max=1000.0)})
+    a = analyze(weak, still(50))  # 1,436 N static per leg: every leg beyond 1,000 N on every frame
+    assert a.force_limit_frames == 50 and a.force_limit_first_frame == 0 and a.leg_force_limit_frames == (50,) * 6
+    ride = still(80)
+    ride[60:, HEAVE] += 0.5 * 1.8 * (np.arange(20) / 60) ** 2  # 1.8 m/s^2 up from frame 60 on
+    strong = Platform(**{**fields, "dynamics": Dynamics(force_min=-5000.0, force_max=1500.0)})
+    a = analyze(strong, ride)
+    assert a.force_limit_first_frame == 60 and a.force_limit_frames == 20
+
+
+def test_dynamics_pose_scaled_or_input():
+    scaled = analyze(P, surge_ride())
+    raw = analyze(P, surge_ride(), dynamics_on="input")
+    exact = analyze(P, surge_ride(), methods=("exact",))
+    assert (scaled.dynamics_pose, raw.dynamics_pose, exact.dynamics_pose) == ("heuristic", "input", "exact")
+    # The input jumps 0.25 m in one frame, the heuristic-scaled pose 0.1876 m: smaller spikes.
+    assert raw.head_acceleration_max > scaled.head_acceleration_max > exact.head_acceleration_max * 0.9
+    assert raw.head_acceleration_max == pytest.approx(0.25 * 3600, rel=1e-9)  # the step's central difference
+    with pytest.raises(ValueError, match="dynamics_on"):
+        analyze(P, surge_ride(), dynamics_on="raw")
+
+
+@pytest.mark.parametrize("frames", [0, 1, 2])
+def test_dynamics_of_tiny_rides(frames):
+    a = analyze(P, still(frames))
+    if frames == 0:
+        assert a.leg_force_max == (None,) * 6 and a.leg_force_max_frame == (None,) * 6
+        assert a.head_specific_force_max_g is None and a.head_acceleration_max_frame is None
+        assert a.head_specific_force_axis_max_g == (None,) * 3
+    else:
+        np.testing.assert_allclose(a.leg_force_max, STATIC, rtol=1e-9)
+        assert a.head_specific_force_max_g == pytest.approx(1.0)
+    json.dumps(a.to_dict(), allow_nan=False)
+
+
 # ---- to_dict and formatting --------------------------------------------------------------------
 def test_to_dict_is_plain_json():
     a = analyze(P, surge_ride(), title="surge")
@@ -273,7 +351,7 @@ def test_paper_formatting():
 
 # ---- speed -------------------------------------------------------------------------------------
 def test_a_45_minute_ride_is_fast():
-    """162,000 frames, both methods: well under a second on a quiet machine (about 0.2-0.6 s)."""
+    """162,000 frames, both methods and the dynamics: under a second on a quiet machine (about 0.35-0.8 s)."""
     import time
 
     rng = np.random.default_rng(3)
@@ -344,6 +422,10 @@ def test_analyze_never_crashes_and_counts_are_frames(u, chunk, rate):
     for first, count in zip(a.first_acceleration_exceed, a.acceleration_exceed_frames, strict=True):
         assert (first is None) == (count == 0) and (first is None or 2 <= first < n)
     assert 0 <= a.kept_heuristic <= 1 and 0 <= a.kept_exact <= 1 and 0 <= a.avg_dml <= a.max_dml <= 1
+    assert 0 <= a.force_limit_frames <= n and (a.force_limit_first_frame is None) == (a.force_limit_frames == 0)
+    assert max(a.leg_force_limit_frames) <= a.force_limit_frames and a.singular_frames == 0
+    assert all(lo <= hi for lo, hi in zip(a.leg_force_min, a.leg_force_max, strict=True))
+    assert 0 <= a.head_specific_force_min_g <= a.head_specific_force_max_g and a.head_acceleration_max >= 0
     json.dumps(a.to_dict(), allow_nan=False)
 
 
@@ -416,6 +498,39 @@ def test_cli_json_and_method(capsys, rides):
     # Without --json in the common parent the subcommand adds its own.
     code, out, _ = run(capsys, rides["surge"], "--json", with_json=False)
     assert json.loads(out)[0]["violated"] == 100
+
+
+def test_cli_dynamics_of_a_sample_ride(capsys):
+    from pathlib import Path
+
+    sample = str(Path(__file__).resolve().parent.parent / "rides" / "daytona.ride")
+    code, out, _ = run(capsys, sample, "--json", "--method", "heuristic")
+    (d,) = json.loads(out)
+    assert code == 0 and d["dynamics_pose"] == "heuristic" and d["singular_frames"] == 0
+    for key in ("leg_force_max", "leg_force_min", "leg_force_max_frame", "leg_force_min_frame"):
+        assert set(d[key]) == set("ABCDEF") and all(isinstance(v, (int, float)) for v in d[key].values())
+    assert all(d["leg_force_min"][k] < STATIC < d["leg_force_max"][k] < 1e5 for k in "ABCDEF")
+    assert all(0 <= d["leg_force_max_frame"][k] < d["frames"] for k in "ABCDEF")
+    assert d["force_limits"] == [-10000.0, 10000.0] and isinstance(d["force_limit_frames"], int)
+    assert set(d["head_specific_force_axis_max_g"]) == {"x", "y", "z"}
+    assert 0 < d["head_specific_force_min_g"] < 1 < d["head_specific_force_max_g"] < 20
+    assert 0 < d["head_acceleration_max"] < 200 and isinstance(d["head_acceleration_max_frame"], int)
+    code, out, _ = run(capsys, sample, "--json", "--dynamics-on", "input")
+    (raw,) = json.loads(out)
+    assert raw["dynamics_pose"] == "input" and raw["head_acceleration_max"] < d["head_acceleration_max"]
+    code, out, _ = run(capsys, sample)
+    assert code == 0 and "leg forces on the heuristic-scaled pose (N, + pushes" in out
+    assert "rider head: specific force (what the rider feels, 1 g up at rest)" in out and "per axis" in out
+
+
+def test_cli_force_limits_in_the_text(capsys, rides, tmp_path):
+    low = tmp_path / "low.toml"
+    P.save(low)
+    low.write_text(low.read_text().replace("leg_force = [-10000.0, 10000.0]", "leg_force = [-500.0, 500.0]"))
+    code, out, _ = run(capsys, rides["gentle"], "--platform", str(low))
+    assert code == 0 and "beyond the leg force limits: 600 frames (A 600, B 600" in out and "first frame 0" in out
+    code, out, _ = run(capsys, rides["gentle"])
+    assert "leg forces: within the limits" in out
 
 
 def test_cli_bad_ride_is_reported_and_the_others_analyzed(capsys, rides):

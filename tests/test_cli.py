@@ -143,3 +143,22 @@ def test_parse_rows_fuzz(text):
 def test_parse_rows_round_trip(rows):
     text = "\n".join(",".join(repr(v) for v in row) for row in rows)
     np.testing.assert_array_equal(parse_rows(text, 6), np.array(rows))
+
+
+def test_platform_json_has_the_dynamics(capsys):
+    code, out, _ = run(capsys, "platform", "--json")
+    info = json.loads(out)
+    assert code == 0 and info["dynamics"]["combined"]["mass"] == 550.0
+    assert info["dynamics"]["leg_force"] == [-10000.0, 10000.0] and info["dynamics"]["rider_head"] == [0.0, 0.0, 1.1]
+    assert info["neutral_leg_forces"] == pytest.approx([1436.489] * 6, abs=1e-3)
+
+
+def test_analyze_a_sample_ride_with_its_dynamics(capsys):
+    ride = str(Path(__file__).resolve().parent.parent / "rides" / "smooth_vehicle.ride")
+    code, out, _ = run(capsys, "analyze", ride, "--json", "--dynamics-on", "input", "--method", "exact")
+    (d,) = json.loads(out)
+    assert code == 0 and d["dynamics_pose"] == "input" and d["methods"] == ["exact"]
+    assert all(isinstance(d["leg_force_max"][k], float) for k in "ABCDEF")
+    # A slow, smooth vehicle as commanded: the rider feels within a few percent of 1 g.
+    assert 0.9 < d["head_specific_force_min_g"] < 1 < d["head_specific_force_max_g"] < 1.1
+    assert d["force_limit_frames"] == 0 and d["force_limit_first_frame"] is None

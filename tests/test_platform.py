@@ -205,3 +205,95 @@ def test_limit_checks_name_the_leg_and_amount():
     assert low.short[0] and low.shortfall[0] == pytest.approx(0.039)
     assert low.short[5] and low.long[5] and not low.legal  # NaN is never legal
     assert dof_violations(P, [0.5, 0, 0, 0.2286, 0, 0]) == ["roll 0.5000 outside [-0.3665, 0.3665]"]
+
+
+# ---- [dynamics] ---------------------------------------------------------------------------------
+def without_dynamics(text):
+    return text[: text.index("\n[dynamics]")] + "\n"
+
+
+def test_dynamics_defaults_when_the_table_or_a_field_is_absent():
+    from nvmp.dynamics import Dynamics
+
+    bare = loads_platform(without_dynamics(dumps_platform(P)), source="bare.toml")
+    default = Dynamics()
+    for name in ("flying_frame", "payload"):
+        for field in ("com", "inertia"):
+            np.testing.assert_array_equal(
+                getattr(getattr(bare.dynamics, name), field), getattr(getattr(default, name), field)
+            )
+    assert (bare.dynamics.force_min, bare.dynamics.force_max, bare.dynamics.gravity) == (-1e4, 1e4, 9.80665)
+    # The shipped file holds exactly the defaults.
+    assert P.dynamics.body.mass == default.body.mass == 550.0
+    np.testing.assert_array_equal(P.dynamics.body.inertia, default.body.inertia)
+    partial = loads_platform(without_dynamics(dumps_platform(P)) + "\n[dynamics]\npayload_mass = 900\n")
+    assert partial.dynamics.payload.mass == 900.0 and partial.dynamics.flying_frame.mass == 150.0
+    np.testing.assert_array_equal(partial.dynamics.payload.inertia, default.payload.inertia)
+    principal = loads_platform(
+        without_dynamics(dumps_platform(P)) + "\n[dynamics]\npayload_inertia = [100, 120, 130.5]\n"
+    )
+    np.testing.assert_array_equal(principal.dynamics.payload.inertia, np.diag([100.0, 120.0, 130.5]))
+
+
+def test_dynamics_round_trip(tmp_path):
+    from nvmp.dynamics import Dynamics, RigidBody
+
+    q = np.array([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]])
+    custom = Dynamics(
+        RigidBody(123.456, (0.01, -0.02, 0.07), q @ np.diag([20.0, 25.0, 40.0]) @ q.T),
+        RigidBody(777.7, (0.1, 0.0, 0.8), np.diag([300.0, 350.0, 210.5])),
+        head=(-0.2, 0.05, 1.25),
+        force_min=-4321.5,
+        force_max=15000.0,
+        gravity=9.81,
+    )
+    fields = {f: getattr(P, f) for f, spec in Platform.__dataclass_fields__.items() if spec.init}
+    mine = Platform(**{**fields, "dynamics": custom})
+    path = tmp_path / "heavy.toml"
+    mine.save(path)
+    back = Platform.load(path).dynamics
+    for name in ("flying_frame", "payload"):
+        a, b = getattr(custom, name), getattr(back, name)
+        assert a.mass == b.mass
+        np.testing.assert_array_equal(a.com, b.com)
+        np.testing.assert_array_equal(a.inertia, b.inertia)
+    np.testing.assert_array_equal(back.head, custom.head)
+    assert (back.force_min, back.force_max, back.gravity) == (-4321.5, 15000.0, 9.81)
+    assert dumps_platform(Platform.load(path)) == path.read_text()
+    info = mine.to_dict()
+    assert info["dynamics"]["payload"]["mass"] == 777.7 and info["dynamics"]["leg_force"] == [-4321.5, 15000.0]
+    assert len(info["neutral_leg_forces"]) == 6 and min(info["neutral_leg_forces"]) > 0
+
+
+DYNAMICS_BAD = [
+    ("payload_mass = 400.0", "payload_mass = -1.0", "dynamics.payload_mass: must be > 0"),
+    ("payload_mass = 400.0", "payload_mass = 0", "dynamics.payload_mass: must be > 0"),
+    ("flying_frame_mass = 150.0", 'flying_frame_mass = "heavy"', "dynamics.flying_frame_mass: expected a finite"),
+    ("payload_com = [0.0, 0.0, 0.6]", "payload_com = [0.0, 0.6]", "dynamics.payload_com: expected 3 finite"),
+    ("payload_com = [0.0, 0.0, 0.6]", "payload_com = [0.0, nan, 0.6]", "dynamics.payload_com: expected 3 finite"),
+    ("[0.0, 0.0, 113.3]]", "[0.0, 0.0, inf]]", r"dynamics.payload_inertia\[2\]: expected 3 finite"),
+    ("[0.0, 113.3, 0.0]", "[5.0, 113.3, 0.0]", "dynamics.payload_inertia: must be symmetric"),
+    ("[[96.0, 0.0, 0.0]", "[[-96.0, 0.0, 0.0]", "dynamics.payload_inertia: must be positive definite"),
+    ("[[96.0, 0.0, 0.0]", "[[300.0, 0.0, 0.0]", "dynamics.payload_inertia: not a rigid body's inertia"),
+    ("payload_inertia = [[96.0", "payload_inertia = 3 #", "dynamics.payload_inertia: expected a 3x3 matrix"),
+    ("rider_head = [0.0, 0.0, 1.1]", "rider_head = [0.0, 1.1]", "dynamics.rider_head: expected 3 finite"),
+    ("leg_force = [-10000.0, 10000.0]", "leg_force = [100.0, 10000.0]", "dynamics.leg_force: need min < 0 < max"),
+    ("leg_force = [-10000.0, 10000.0]", "leg_force = [-1.0]", "dynamics.leg_force: expected 2 finite"),
+    ("gravity = 9.80665", "gravity = -9.8", "dynamics.gravity: must be >= 0"),
+    ("gravity = 9.80665", "gravity = 9.8\nmass = 3", "dynamics.mass: unknown field"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "message"), DYNAMICS_BAD)
+def test_bad_dynamics_name_the_field(old, new, message):
+    text = dumps_platform(P)
+    assert old in text
+    with pytest.raises(PlatformFileError, match=message) as info:
+        loads_platform(text.replace(old, new, 1), source="mine.toml")
+    assert str(info.value).startswith("mine.toml: ")
+
+
+def test_dynamics_must_be_a_table():
+    text = "dynamics = 3\n" + without_dynamics(dumps_platform(P))
+    with pytest.raises(PlatformFileError, match="mine.toml: dynamics: expected a table"):
+        loads_platform(text, source="mine.toml")
