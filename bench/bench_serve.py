@@ -704,6 +704,14 @@ async def amain(args: argparse.Namespace) -> dict:
         phases.append(await run_phase(1, args.baseline_duration or args.duration, args, workdir, "baseline"))
     phases.append(await run_phase(args.clients, args.duration, args, workdir, "main"))
     main_phase = phases[-1]
+    for view in args.compare_charts:
+        # The same N clients with every tab's charts in another view (e.g. off): the cost of the charts.
+        base = args.server_cmd
+        args.server_cmd = f"{base} --charts {view}"
+        try:
+            phases.append(await run_phase(args.clients, args.duration, args, workdir, f"charts {view}"))
+        finally:
+            args.server_cmd = base
     return {
         "config": {
             "clients": args.clients,
@@ -738,6 +746,14 @@ def main() -> None:
         "--standin-flush", action="store_true", help="stand-in calls client.flush() after each client's tick"
     )
     ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    ap.add_argument(
+        "--compare-charts",
+        nargs="*",
+        default=[],
+        metavar="VIEW",
+        help="extra N-client phases with `nvmp serve --charts VIEW` (off, large); the main phase has the "
+        "default corner chart open in every tab",
+    )
     ap.add_argument("--ramp-batch", type=int, default=5, help="clients connected at once (default 5)")
     ap.add_argument("--ramp-interval", type=float, default=0.5, help="pause between batches, s (default 0.5)")
     ap.add_argument("--settle", type=float, default=3.0, help="wait after all receive, before measuring (s)")

@@ -184,7 +184,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return serve(
             platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file,
             ride=ride, play=args.play and ride is not None, recordings=recordings,
-            joystick=None if args.no_joystick else pygame_backend,
+            joystick=None if args.no_joystick else pygame_backend, charts=args.charts,
             joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
         )  # fmt: skip
     except ServeError as exc:
@@ -270,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--recordings", default="recordings", metavar="DIR", help="folder for recordings (default ./recordings)"
     )
+    p.add_argument(
+        "--charts", choices=("corner", "large", "off"), default="corner",
+        help="how every new tab shows its live charts: one in the corner (default), all large, or hidden",
+    )  # fmt: skip
     p.add_argument("--no-joystick", action="store_true", help="no joystick input (pygame/SDL is not started)")
     p.add_argument(
         "--joystick-mappings", default="joystick-mappings", metavar="DIR",

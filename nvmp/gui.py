@@ -23,10 +23,12 @@ from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.joystick import JoystickService
 from nvmp.joystick_panel import JoystickPanel
 from nvmp.playback import Playback
+from nvmp.plot_panel import PlotPanel
 from nvmp.recorder import Recorder
 from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
+from nvmp.telemetry import GROUPS
 
 MACHINE_CHOICES = ("keyboard", "demo", "joystick", "ride file")
 UPLOAD_LIMIT = 32 * 2**20  # bytes
@@ -73,6 +75,12 @@ never makes the platform jump.
 expo, pedal), the buttons for neutral/park/record/recenter, and position mode (stick = pose) or
 rate mode (stick = velocity). *Save mapping* keeps it for that device model. Unplugged mid-ride,
 the platform holds for a second and then glides to neutral.
+
+**Charts** (the window at the bottom; controls in the *Charts* folder): one chart in the corner,
+or *Large view* for all of them: DOFs commanded and after scaling, leg lengths, velocities and
+accelerations against their limits, platform velocity and acceleration, leg forces (rigid-body
+dynamics) and the specific force at the rider's head. Window 5-60 s, Pause, Export the window as
+CSV (60 Hz) or the chart as PNG.
 
 **Display**: cabin, model computer, axis triad, leg labels and floor grid each toggle on/off.
 Mouse: drag to orbit, right-drag to pan, wheel to zoom.
@@ -171,6 +179,7 @@ class TraineePanel:
             self.pistons = gui.add_html("")
             self.timing = gui.add_html("")
         self.info.float(x=12, y=12, width=330)
+        self.plots = PlotPanel(client, session, self._notify)
 
         for key, dof in HOTKEYS:
             gui.add_command(f"{DOF_NAMES[dof]} +", hotkey=key).on_trigger(lambda e, dof=dof: self._press(dof, +1))
@@ -214,6 +223,16 @@ class TraineePanel:
                 self.sliders[i].value = round(float(self.session.target[i]), 6)
         finally:
             self._syncing = False
+
+    def set_chart_view(self, view: str) -> None:
+        """corner (one chart), large (all charts) or off."""
+        if view not in ("corner", "large", "off"):
+            raise ValueError(f"unknown chart view {view!r}")
+        if view == "off":
+            self.plots.set_shown(False)
+        elif view == "large":
+            self.plots.large.value = True
+            self.plots.set_shown(True)
 
     def camera_home(self) -> None:
         camera = self.client.camera
@@ -307,6 +326,7 @@ class TraineePanel:
     # ---- info panels ---------------------------------------------------------------------
     def refresh(self, report: FrameReport, now: float, force: bool = False) -> None:
         """Update the info panels (rates in the module docstring; only changed text is sent)."""
+        self.plots.refresh(now)
         interactive = now - self.session.last_input < INTERACTIVE_S
         rate = PANEL_HZ_INTERACTIVE if interactive else PANEL_HZ_PASSIVE
         flipped = report.danger != self._last_danger or report.violated != self._last_violated
@@ -397,6 +417,8 @@ def status_html(session: Session, report: FrameReport) -> str:
         ("machine state", machine_state_text(session)),
         ("recording", f"{session.recorder.duration_s:.0f} s" if session.recorder is not None else "off"),
         ("colour warning", warning),
+        ("leg forces", forces_text(session, report)),
+        ("rider's head", head_text(report)),
         ("display mode", "mono"),
         ("pose", dofs),
     ]
@@ -405,6 +427,21 @@ def status_html(session: Session, report: FrameReport) -> str:
         + "".join(f"<tr><td><b>{html.escape(k)}</b></td><td>{html.escape(v)}</td></tr>" for k, v in rows)
         + "</table>"
     )
+
+
+_FORCES = GROUPS["leg_force"][0]
+_HEAD = GROUPS["head_specific_force"][0]
+
+
+def forces_text(session: Session, report: FrameReport) -> str:
+    forces = report.telemetry[_FORCES]
+    text = f"{forces.min() / 1000:+.2f} .. {forces.max() / 1000:+.2f} kN"
+    return text + (" OVER LIMIT" if report.force_over else "")
+
+
+def head_text(report: FrameReport) -> str:
+    f = report.telemetry[_HEAD]
+    return f"{float(np.linalg.norm(f)):.2f} g (x {f[0]:+.2f}, y {f[1]:+.2f}, z {f[2]:+.2f})"
 
 
 def machine_state_text(session: Session) -> str:

@@ -101,3 +101,20 @@ def dof_violations(platform: Platform, dofs: np.ndarray) -> list[str]:
         if not platform.dof_min[i] <= dofs[i] <= platform.dof_max[i]:
             out.append(f"{name} {dofs[i]:.4f} outside [{platform.dof_min[i]:.4f}, {platform.dof_max[i]:.4f}]")
     return out
+
+
+def envelope_leg_rates(platform: Platform) -> tuple[float, float]:
+    """The leg speed (m/s) and acceleration (m/s^2) the DOF envelope can ask for at neutral.
+
+    No actuator rating of the 6DOF2000E is public; these are the largest |dL/dt| and |d2L/dt2|
+    any leg sees when every DOF moves at its velocity (acceleration) limit in the worst
+    combination of signs at the neutral pose: sum_j |J_ij| v_j (velocity-product terms of the
+    acceleration left out). Motion inside the envelope stays inside them near neutral; the
+    charts draw them as the legs' limits, and they flag motion that is beyond the envelope.
+    """
+    from nvmp.kinematics import jacobian
+
+    j = np.abs(jacobian(platform, platform.neutral))
+    v = np.maximum(np.abs(platform.velocity_min), np.abs(platform.velocity_max))
+    a = np.maximum(np.abs(platform.acceleration_min), np.abs(platform.acceleration_max))
+    return float((j @ v).max()), float((j @ a).max())

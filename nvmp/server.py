@@ -173,11 +173,13 @@ class App:
         recordings: Path | None = None,
         joystick: Callable[[], JoystickBackend] | None = pygame_backend,
         joystick_mappings: Path | None = None,
+        charts: str = "corner",
     ) -> None:
         check_port_free(host, port)
         self.platform = platform
         self.demo = demo
         self.ride, self.play, self.recordings = ride, play, recordings
+        self.charts = charts  # how new tabs show their charts: corner, large or off
         self.stats_file = stats_file
         self.verbose = verbose
         self.parts = load_or_build(platform, MESH_ROOT / slug(platform.name))
@@ -245,6 +247,7 @@ class App:
             session.demo_phase = 37.0 * session.id  # every trainee's demo differs
         scene = PlatformScene(client, self.platform, self.parts)
         panel = TraineePanel(client, session, scene, lambda: self._summary, self.recordings, self.joystick)
+        panel.set_chart_view(self.charts)
         buffer = client._websock_connection.get_message_buffer()
         with self._views_lock:
             self._views[session.id] = View(client, session, scene, panel, buffer)

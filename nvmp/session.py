@@ -27,6 +27,7 @@ from nvmp.platform import Platform
 from nvmp.playback import Playback
 from nvmp.scaling import scale
 from nvmp.scene_pose import ScenePose, scene_pose
+from nvmp.telemetry import History, MotionState, frame_telemetry
 
 # Machine states of the paper (keyboard, joystick, ride file) plus network and the built-in demo.
 MACHINE_STATES: tuple[str, ...] = ("keyboard", "demo", "joystick", "ride file", "network")
@@ -58,6 +59,8 @@ class FrameReport:
     factor: float
     danger: bool  # colour coding on and a leg is (or had to be scaled) out of range
     moved: bool  # the displayed pose differs from the previous frame's
+    telemetry: np.ndarray  # (telemetry.WIDTH,) this frame's row: rates, leg forces, rider head
+    force_over: bool  # a leg force is beyond the actuator limits (nvmp.dynamics)
 
 
 @dataclass
@@ -94,6 +97,10 @@ class Session:
         self.joystick_device: DeviceInfo | None = None
         self.joystick_state: DeviceState | None = None
         self.joystick_lost: tuple[float, np.ndarray] | None = None  # (sim time, pose) at unplug
+        # The charts' data: the last 60 s of telemetry rows, and what the next frame's backward
+        # differences need (displayed pose, its rate, leg lengths, their rate; NaN: none yet).
+        self.history = History()
+        self.motion = np.full((4, 6), np.nan)
 
     # ---- park and neutral ------------------------------------------------------------------
     # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
@@ -465,6 +472,12 @@ class Simulation:
         previous = np.array([s.last.dofs if s.last is not None else np.full(6, np.nan) for s in sessions])
         moved = (previous != shown).any(axis=1).tolist()
         transforms = scene_pose(ik, shown, positions(p, shown))
+        motion = np.array([s.motion for s in sessions])
+        rows, state, force_over = frame_telemetry(
+            p, commanded, shown, ik, MotionState(*motion.transpose(1, 0, 2)), self.dt
+        )
+        motion = np.stack([state.dofs, state.dof_rates, state.lengths, state.leg_rates], axis=1)
+        force_over = force_over.tolist()
         reports = []
         for i, s in enumerate(sessions):
             report = FrameReport(
@@ -480,10 +493,14 @@ class Simulation:
                 factor=factor[i],
                 danger=s.color_coding and violated[i],
                 moved=moved[i],
+                telemetry=rows[i],
+                force_over=force_over[i],
             )
             with s.lock:
                 s.pose, s.velocity = new_pose[i], new_velocity[i]
                 s.last = report
+                s.motion = motion[i]
+                s.history.append(s.sim_time, rows[i])
                 s.advance()
                 if s.recorder is not None:
                     self._record(s, shown[i])

@@ -342,3 +342,47 @@ def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neu
     finally:
         if stick is not None:
             JOYSTICKS.unplug(stick)
+
+
+def test_charts_show_export_pause_and_grow_to_the_large_view(trainee):
+    s = trainee.session
+    trainee.settle()
+    plots = next(v.panel.plots for v in trainee.app.views if v.session is s)
+    # The corner chart (DOFs) is drawn by uPlot in the page and is fed by the server.
+    title = "DOFs: commanded (dashed) and after scaling"
+    wait_for(lambda: trainee.page.locator(".u-title", has_text=title).count() == 1, 15, "the corner chart")
+    wait_for(lambda: trainee.page.locator(".uplot canvas").count() >= 1, 15, "a uPlot canvas")
+    box = trainee.slider_input("roll (rad)")
+    box.fill("0.2")
+    box.press("Enter")
+    wait_for(lambda: float(plots.charts["dofs"].data[7].max()) > 0.19, 15, "the roll to reach the chart")
+    trainee.screenshot("charts-corner.png")
+    # Pause: the chart stops moving while the platform goes on.
+    trainee.page.locator('label:text-is("Pause")').click()
+    wait_for(lambda: plots._frozen is not None, 5, "pause")
+    frozen = plots.charts["dofs"].data[0].copy()
+    box.fill("-0.2")
+    box.press("Enter")
+    time.sleep(1.0)
+    np.testing.assert_array_equal(plots.charts["dofs"].data[0], frozen)
+    # CSV of the window: 60 Hz rows with every telemetry column, as shown (paused).
+    with trainee.page.expect_download(timeout=15_000) as download:
+        trainee.click_button("CSV")
+    lines = Path(download.value.path()).read_text().splitlines()
+    assert lines[0].startswith("time (s),commanded_roll (rad)") and "leg_force_A (N)" in lines[0]
+    rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    assert len(rows) > 100 and np.all(np.diff(rows[:, 0]) > 0)
+    np.testing.assert_allclose(np.diff(rows[:, 0]), 1 / 60, atol=1e-6)
+    with trainee.page.expect_download(timeout=30_000) as download:
+        trainee.click_button("PNG")
+    assert Path(download.value.path()).read_bytes().startswith(b"\x89PNG")
+    trainee.page.locator('label:text-is("Pause")').click()
+    wait_for(lambda: plots._frozen is None, 5, "resume")
+    # Large view: every chart visible and fed.
+    trainee.page.get_by_text("Large view (all charts)").click()
+    wait_for(lambda: all(h.visible for h in plots.charts.values()), 5, "the large view")
+    wait_for(lambda: trainee.page.locator(".uplot").count() == len(plots.charts), 15, "eight charts in the page")
+    wait_for(lambda: len(plots.charts["leg_forces"].data[0]) > 10, 10, "the leg-force chart's data")
+    trainee.screenshot("charts-large.png")
+    trainee.page.get_by_text("Large view (all charts)").click()
+    wait_for(lambda: sum(h.visible for h in plots.charts.values()) == 1, 5, "back to the corner")

@@ -1,0 +1,168 @@
+"""One tab's live charts: a floating "corner screen" with one chart, or a large view with all.
+
+The 60 Hz loop keeps every frame's telemetry in the session's `History`; this panel turns the
+chosen window of it into uPlot charts at CHART_HZ (corner) or LARGE_HZ (large view, every chart),
+decimated to at most MAX_POINTS samples that keep every peak (`telemetry.decimate`). A uPlot
+update re-sends its whole window as float64, so decimation is what keeps 30 tabs of charts
+affordable (measured in bench/bench_serve.py --plots). Pause freezes the charts on a snapshot of
+the window; the exports (CSV of the window at the full 60 Hz, PNG of the chart) use what is shown.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from nvmp.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, render_png
+from nvmp.session import Session
+from nvmp.telemetry import column_names, decimate
+
+CHART_HZ = 10.0
+LARGE_HZ = 5.0
+MAX_POINTS = 240
+DEFAULT_WINDOW_S = 20.0
+DEFAULT_CHART = "dofs"
+# The corner screen sits at the bottom, right of the Status window, clear of the cabin; the large
+# view takes the 3D view's place (negative y: measured from the bottom edge).
+CORNER = {"x": 354, "y": -12, "width": 420}
+LARGE = {"x": 354, "y": 12, "width": 900}
+
+
+def uplot_series(spec: ChartSpec) -> tuple[dict, ...]:
+    series: list[dict] = [{"label": "t (s)"}]
+    for s in spec.series:
+        entry = {"label": s.label, "stroke": s.color, "width": 1.5}
+        if s.dashed:
+            entry["dash"] = [6, 4]
+        series.append(entry)
+    for label, _ in spec.limits:
+        series.append({"label": label, "stroke": LIMIT_COLOR, "width": 1, "dash": [2, 4]})
+    return tuple(series)
+
+
+class PlotPanel:
+    def __init__(self, client: viser.ClientHandle, session: Session, notify: Callable[[str, str, bool], None]) -> None:
+        self.client, self.session, self._notify = client, session, notify
+        gui = client.gui
+        self.specs = chart_specs(session.platform)
+        self._titles = {spec.title: key for key, spec in self.specs.items()}
+        self._last = 0.0
+        self._frozen: tuple[np.ndarray, np.ndarray] | None = None  # the window while paused
+        # The charts float in a window of their own; their controls sit in the control panel.
+        self.panel = gui.add_panel()
+        empty = (np.zeros(1),)
+        with self.panel.add_tab("Charts"):
+            self.charts: dict[str, viser.GuiUplotHandle] = {}
+            for key, spec in self.specs.items():
+                series = uplot_series(spec)
+                self.charts[key] = gui.add_uplot(
+                    data=empty * len(series),
+                    series=series,
+                    title=spec.title,
+                    scales={"x": {"time": False, "auto": True}},
+                    axes=({"label": "simulation time (s)"}, {"label": spec.unit}),
+                    legend={"show": False},
+                    aspect=2.2,
+                    visible=key == DEFAULT_CHART,
+                )
+        with gui.add_folder("Charts"):
+            self.show = gui.add_checkbox("Show charts", True)
+            self.chart = gui.add_dropdown("Chart", tuple(self._titles), initial_value=self.specs[DEFAULT_CHART].title)
+            self.window = gui.add_slider("Window (s)", 5.0, 60.0, 1.0, DEFAULT_WINDOW_S)
+            self.pause = gui.add_checkbox("Pause", False)
+            self.large = gui.add_checkbox("Large view (all charts)", False)
+            self.export = gui.add_button_group("Export", ("CSV", "PNG"))
+        self.show.on_update(lambda e: self.set_shown(self.show.value))
+        self.chart.on_update(lambda e: self._layout())
+        self.large.on_update(lambda e: self._layout())
+        self.pause.on_update(lambda e: self._toggle_pause())
+        self.window.on_update(lambda e: self._redraw())
+        self.export.on_click(lambda e: self._export(self.export.value))
+        self.panel.float(**CORNER)
+        self.shown = True
+
+    # ---- layout -----------------------------------------------------------------------------
+    @property
+    def selected(self) -> str:
+        return self._titles.get(self.chart.value, DEFAULT_CHART)
+
+    def visible_keys(self) -> list[str]:
+        if not self.shown:
+            return []
+        return list(self.specs) if self.large.value else [self.selected]
+
+    def _layout(self) -> None:
+        visible = set(self.visible_keys())
+        for key, handle in self.charts.items():
+            handle.visible = key in visible
+            handle.aspect = 3.0 if self.large.value else 2.2
+            handle.legend = {"show": bool(self.large.value)}  # the corner screen has no room for one
+        self.panel.float(**(LARGE if self.large.value else CORNER))
+        self._redraw()
+
+    def set_shown(self, shown: bool) -> None:
+        """Show charts on/off: hidden charts cost nothing."""
+        self.shown = bool(shown)
+        self.show.value = self.shown
+        if self.shown:
+            self.panel.expand()
+        else:
+            self.panel.minimize()
+        self._layout()
+
+    def _toggle_pause(self) -> None:
+        self._frozen = self.session.history.window(float(self.window.value)) if self.pause.value else None
+        self._redraw()
+
+    # ---- data ------------------------------------------------------------------------------------
+    def current_window(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._frozen is not None:
+            return self._frozen
+        return self.session.history.window(float(self.window.value))
+
+    def _redraw(self) -> None:
+        self._last = -1e9  # at the next refresh
+
+    def refresh(self, now: float) -> None:
+        """Called by the 60 Hz loop; sends the visible charts at their rate."""
+        keys = self.visible_keys()
+        if not keys:
+            return
+        period = 1.0 / (LARGE_HZ if self.large.value else CHART_HZ)
+        if now - self._last < period or (self._frozen is not None and self._last > 0):
+            return
+        self._last = now
+        t, rows = self.current_window()
+        if len(t) < 2:
+            return
+        t, rows = decimate(t, rows, MAX_POINTS)
+        for key in keys:
+            self.charts[key].data = chart_arrays(self.specs[key], t, rows)
+
+    # ---- exports -----------------------------------------------------------------------------
+    def _file_stem(self) -> str:
+        t, _ = self.current_window()
+        span = f"{t[0]:.1f}-{t[-1]:.1f}s" if len(t) else "empty"
+        return re.sub(r"[^A-Za-z0-9._-]", "_", f"nvmp-tab{self.session.id}-{span}")
+
+    def _export(self, kind: str) -> None:
+        t, rows = self.current_window()
+        if len(t) < 2:
+            self._notify("Nothing to export", "the charts have no data yet", True)
+            return
+        try:
+            if kind == "CSV":
+                header = ",".join(["time (s)", *column_names(self.session.platform)])
+                body = np.column_stack([t, rows.astype(np.float64)])
+                lines = [header] + [",".join(f"{v:.9g}" for v in row) for row in body]
+                data = ("\n".join(lines) + "\n").encode()
+                self.client.send_file_download(f"{self._file_stem()}.csv", data, save_immediately=True)
+            else:
+                spec = self.specs[self.selected]
+                png = render_png(spec, t, rows)
+                self.client.send_file_download(f"{self._file_stem()}-{spec.key}.png", png, save_immediately=True)
+        except Exception as exc:  # an export must never take the panel down
+            self._notify("Export failed", f"{type(exc).__name__}: {exc}", True)

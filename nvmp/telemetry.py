@@ -1,0 +1,169 @@
+"""Per-frame engineering data of one platform and its bounded rolling history (pure: no I/O).
+
+Every frame the simulation computes one telemetry row per platform (`frame_telemetry`, all
+platforms at once): the commanded and displayed DOFs, leg lengths with their velocities and
+accelerations, the platform's linear/angular velocity and acceleration, the six leg forces
+(rigid-body inverse dynamics, nvmp/dynamics.py) and the specific force at the rider's head.
+Rates are backward differences of the displayed motion at the frame rate, so they are what the
+platform actually did, scaling included. `History` keeps the last 60 s of rows in a fixed ring
+buffer (float32 data, float64 time): memory is bounded whatever the uptime (~0.75 MB per
+platform at 60 Hz).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nvmp.dofs import DOF_NAMES
+from nvmp.dynamics import STANDARD_GRAVITY, frame_dynamics
+from nvmp.kinematics import InverseKinematics
+from nvmp.platform import Platform
+
+# Column groups of a telemetry row: name -> (first column, labels, unit).
+_GROUPS: list[tuple[str, tuple[str, ...], str]] = [
+    ("commanded", DOF_NAMES, "rad|m"),
+    ("dofs", DOF_NAMES, "rad|m"),
+    ("leg_length", tuple("ABCDEF"), "m"),
+    ("leg_velocity", tuple("ABCDEF"), "m/s"),
+    ("leg_acceleration", tuple("ABCDEF"), "m/s^2"),
+    ("linear_velocity", ("x", "y", "z"), "m/s"),
+    ("angular_velocity", ("x", "y", "z"), "rad/s"),
+    ("linear_acceleration", ("x", "y", "z"), "m/s^2"),
+    ("angular_acceleration", ("x", "y", "z"), "rad/s^2"),
+    ("leg_force", tuple("ABCDEF"), "N"),
+    ("head_specific_force", ("x", "y", "z"), "g"),
+]
+GROUPS: dict[str, tuple[slice, tuple[str, ...], str]] = {}
+_start = 0
+for _name, _labels, _unit in _GROUPS:
+    GROUPS[_name] = (slice(_start, _start + len(_labels)), _labels, _unit)
+    _start += len(_labels)
+WIDTH = _start
+HISTORY_S = 60.0  # the longest chart window
+
+
+def column_names(platform: Platform) -> list[str]:
+    """CSV header names, e.g. 'leg_force_A (N)'; leg letters are the platform's own."""
+    names = []
+    for group, (_, labels, unit) in GROUPS.items():
+        if labels == tuple("ABCDEF"):
+            labels = platform.letters
+        if unit == "rad|m":
+            names += [f"{group}_{n} ({'rad' if i < 3 else 'm'})" for i, n in enumerate(labels)]
+        else:
+            names += [f"{group}_{n} ({unit})" for n in labels]
+    return names
+
+
+@dataclass
+class MotionState:
+    """What the backward differences need from the previous frames of N platforms."""
+
+    dofs: np.ndarray  # (N, 6)
+    dof_rates: np.ndarray
+    lengths: np.ndarray
+    leg_rates: np.ndarray
+
+
+def frame_telemetry(
+    platform: Platform,
+    commanded: np.ndarray,
+    dofs: np.ndarray,
+    ik: InverseKinematics,
+    previous: MotionState | None,
+    dt: float,
+) -> tuple[np.ndarray, MotionState, np.ndarray]:
+    """Telemetry rows (N, WIDTH) for N platforms, the state for the next frame, and (N,) force-limit flags.
+
+    `ik` is `kinematics.inverse` of the (N, 6) displayed poses `dofs` (the loop has it already).
+    `previous` rows that are NaN (a platform's first frame) give zero rates.
+    """
+    lengths = ik.lengths
+    if previous is None:
+        previous = MotionState(dofs, np.zeros_like(dofs), lengths, np.zeros_like(lengths))
+    rate = 1.0 / dt
+    dof_rates = np.nan_to_num((dofs - previous.dofs) * rate)
+    dof_accels = np.nan_to_num((dof_rates - previous.dof_rates) * rate)
+    leg_rates = np.nan_to_num((lengths - previous.lengths) * rate)
+    leg_accels = np.nan_to_num((leg_rates - previous.leg_rates) * rate)
+    d = frame_dynamics(platform, ik, dofs, dof_rates, dof_accels)
+    rows = np.concatenate(
+        [
+            commanded,
+            dofs,
+            lengths,
+            leg_rates,
+            leg_accels,
+            d.velocity,
+            d.angular_velocity,
+            d.acceleration,
+            d.angular_acceleration,
+            d.forces,
+            d.head_specific_force_rider / STANDARD_GRAVITY,
+        ],
+        axis=1,
+    )
+    return rows, MotionState(dofs, dof_rates, lengths, leg_rates), d.over_limit
+
+
+class History:
+    """The last `seconds` of telemetry rows of one platform, in a fixed ring buffer."""
+
+    def __init__(self, seconds: float = HISTORY_S, rate_hz: float = 60.0) -> None:
+        self.capacity = int(round(seconds * rate_hz))
+        self._t = np.zeros(self.capacity)
+        self._rows = np.zeros((self.capacity, WIDTH), dtype=np.float32)
+        self._next = 0
+        self.count = 0
+
+    def append(self, t: float, row: np.ndarray) -> None:
+        i = self._next
+        self._t[i] = t
+        self._rows[i] = row
+        self._next = (i + 1) % self.capacity
+        self.count = min(self.count + 1, self.capacity)
+
+    def clear(self) -> None:
+        self._next = self.count = 0
+
+    def window(self, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times (n,) and rows (n, WIDTH) of the last `seconds`, oldest first (copies)."""
+        n = self.count
+        if n == 0:
+            return np.zeros(0), np.zeros((0, WIDTH), dtype=np.float32)
+        start = (self._next - n) % self.capacity
+        order = (start + np.arange(n)) % self.capacity
+        t = self._t[order]
+        keep = t >= t[-1] - seconds - 1e-9
+        return t[keep], self._rows[order[keep]]
+
+
+def decimate(t: np.ndarray, values: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most max_points samples that keep every peak: each bucket gives its minimum and maximum.
+
+    `values` is (n, k). The window is cut into max_points / 2 equal buckets (the oldest few rows
+    that do not fill one are dropped); each bucket contributes two samples at its first and last
+    time, and each series puts its minimum and maximum there in the order they occurred, so no
+    spike is lost to the stride and a slope keeps its direction. Vectorised: charts of 30 tabs
+    are decimated 10 times a second.
+    """
+    n = len(t)
+    if n <= max_points:
+        return t, values
+    buckets = max(1, max_points // 2)
+    size = n // buckets
+    m = size * buckets
+    v = values[n - m :].reshape(buckets, size, values.shape[1])
+    tt = t[n - m :].reshape(buckets, size)
+    i_min, i_max = v.argmin(axis=1), v.argmax(axis=1)
+    v_min = np.take_along_axis(v, i_min[:, None, :], axis=1)[:, 0, :]
+    v_max = np.take_along_axis(v, i_max[:, None, :], axis=1)[:, 0, :]
+    min_first = i_min <= i_max
+    out = np.empty((2 * buckets, values.shape[1]), dtype=values.dtype)
+    out[0::2] = np.where(min_first, v_min, v_max)
+    out[1::2] = np.where(min_first, v_max, v_min)
+    times = np.empty(2 * buckets)
+    times[0::2], times[1::2] = tt[:, 0], tt[:, -1]
+    return times, out

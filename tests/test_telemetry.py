@@ -1,0 +1,148 @@
+"""Telemetry rows, their rolling history, decimation and the chart specs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nvmp.charts import chart_arrays, chart_specs, render_png
+from nvmp.dofs import HEAVE, ROLL
+from nvmp.dynamics import leg_forces
+from nvmp.limits import envelope_leg_rates
+from nvmp.platform import Platform
+from nvmp.session import Session, Simulation
+from nvmp.telemetry import GROUPS, WIDTH, History, MotionState, column_names, decimate, frame_telemetry
+
+P = Platform.default()
+DT = 1 / 60
+
+
+def cols(group):
+    return GROUPS[group][0]
+
+
+def test_rows_at_rest_carry_the_static_load_and_one_g():
+    x = P.neutral[None]
+    rows, state, over = frame_telemetry(P, x, x, P.inverse(x), None, DT)
+    assert rows.shape == (1, WIDTH)
+    np.testing.assert_allclose(rows[0, cols("leg_force")], leg_forces(P, P.neutral).forces, rtol=1e-12)
+    np.testing.assert_allclose(rows[0, cols("head_specific_force")], [0, 0, 1], atol=1e-12)
+    assert not rows[0, cols("leg_velocity")].any() and not over[0]
+
+
+def test_constant_heave_velocity_gives_leg_and_platform_velocity_and_no_acceleration():
+    v = 0.1  # m/s
+    t = np.arange(5) * DT
+    poses = np.tile(P.neutral, (5, 1))
+    poses[:, HEAVE] += v * t
+    state = None
+    for i in range(5):
+        x = poses[i : i + 1]
+        rows, state, _ = frame_telemetry(P, x, x, P.inverse(x), state, DT)
+    assert rows[0, cols("linear_velocity")] == pytest.approx([0, 0, v], abs=1e-9)
+    assert rows[0, cols("linear_acceleration")] == pytest.approx([0, 0, 0], abs=1e-6)
+    expected = (P.leg_lengths(poses[4]) - P.leg_lengths(poses[3])) / DT
+    np.testing.assert_allclose(rows[0, cols("leg_velocity")], expected, rtol=1e-9)
+    # Every leg lengthens when the platform rises.
+    assert np.all(rows[0, cols("leg_velocity")] > 0)
+
+
+def test_first_frame_of_a_platform_has_zero_rates():
+    x = P.neutral[None] + 0.01
+    nan = np.full((1, 6), np.nan)
+    rows, _, _ = frame_telemetry(P, x, x, P.inverse(x), MotionState(nan, nan, nan, nan), DT)
+    assert not rows[0, cols("leg_velocity")].any() and not rows[0, cols("linear_acceleration")].any()
+
+
+def test_history_is_a_bounded_ring_oldest_first():
+    h = History(seconds=1.0, rate_hz=10.0)
+    for i in range(25):
+        h.append(i * 0.1, np.full(WIDTH, i))
+    assert h.count == 10 and h._rows.nbytes == 10 * WIDTH * 4
+    t, rows = h.window(0.45)
+    np.testing.assert_allclose(t, [2.0, 2.1, 2.2, 2.3, 2.4])
+    np.testing.assert_array_equal(rows[:, 0], [20, 21, 22, 23, 24])
+    t, rows = h.window(60)
+    assert len(t) == 10 and np.all(np.diff(t) > 0)
+    h.clear()
+    assert len(h.window(5)[0]) == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(1, 4000),
+    max_points=st.integers(4, 400),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_decimation_keeps_every_peak_and_bounds_the_points(n, max_points, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    values = rng.normal(size=(n, 3)).cumsum(axis=0)
+    values[rng.integers(n), 1] = 1e3  # a spike
+    dt_, dv = decimate(t, values, max_points)
+    assert len(dt_) <= max_points or n <= max_points
+    assert np.all(np.diff(dt_) >= 0)
+    if n <= max_points:
+        np.testing.assert_array_equal(dv, values)
+        return
+    # The rows dropped are only the oldest ones that do not fill a bucket.
+    kept = values[n - (n // (max_points // 2)) * (max_points // 2) :]
+    np.testing.assert_array_equal(dv.max(axis=0), kept.max(axis=0))
+    np.testing.assert_array_equal(dv.min(axis=0), kept.min(axis=0))
+
+
+def test_decimation_keeps_the_direction_of_a_slope():
+    t = np.arange(1000) * DT
+    falling = -t[:, None]
+    _, dv = decimate(t, falling, 100)
+    assert np.all(np.diff(dv[:, 0]) <= 0)
+
+
+def test_chart_specs_cover_the_issue_and_draw_their_limits():
+    specs = chart_specs(P)
+    assert list(specs) == [
+        "dofs",
+        "leg_lengths",
+        "leg_velocities",
+        "leg_accelerations",
+        "platform_velocity",
+        "platform_acceleration",
+        "leg_forces",
+        "rider_head",
+    ]
+    assert [v for _, v in specs["leg_lengths"].limits] == [P.leg_min, P.leg_max]
+    v_leg, a_leg = envelope_leg_rates(P)
+    assert [v for _, v in specs["leg_velocities"].limits] == [-v_leg, v_leg]
+    assert 0.5 < v_leg < 2 and 5 < a_leg < 30
+    assert [v for _, v in specs["leg_forces"].limits] == [P.dynamics.force_min / 1e3, P.dynamics.force_max / 1e3]
+    t = np.arange(10) * DT
+    rows = np.arange(10 * WIDTH, dtype=np.float32).reshape(10, WIDTH)
+    arrays = chart_arrays(specs["leg_forces"], t, rows)
+    assert len(arrays) == 1 + 6 + 2 and all(len(a) == 10 for a in arrays)
+    np.testing.assert_allclose(arrays[1], rows[:, cols("leg_force").start] * 1e-3)
+    assert np.all(arrays[-1] == P.dynamics.force_max / 1e3)
+    assert render_png(specs["leg_forces"], t, rows, 400, 200).startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_column_names_match_the_width():
+    names = column_names(P)
+    assert len(names) == WIDTH and len(set(names)) == WIDTH
+    assert names[0] == "commanded_roll (rad)" and "leg_force_A (N)" in names
+
+
+def test_simulation_keeps_each_platforms_history():
+    sim = Simulation(P)
+    a, b = sim.add(Session(P)), sim.add(Session(P))
+    for _ in range(240):
+        sim.step()
+    b.set_dof(ROLL, 0.2)
+    for _ in range(120):
+        sim.step()
+    ta, ra = a.history.window(60)
+    tb, rb = b.history.window(60)
+    assert len(ta) == len(tb) == 360
+    assert np.abs(ra[:, cols("angular_velocity")]).max() == 0  # a only rose by pure heave
+    assert np.abs(rb[-120:, cols("angular_velocity")]).max() > 0.1
+    assert not a.last.force_over and a.last.telemetry.shape == (WIDTH,)
