@@ -709,7 +709,7 @@ async def amain(args: argparse.Namespace) -> dict:
         base = args.server_cmd
         args.server_cmd = f"{base} --charts {view}"
         try:
-            phases.append(await run_phase(args.clients, args.duration, args, workdir, f"charts {view}"))
+            phases.append(await run_phase(args.clients, args.duration, args, workdir, f"charts-{view}"))
         finally:
             args.server_cmd = base
     return {

@@ -1,10 +1,11 @@
 """The joystick service: one thread that owns the device backend and routes inputs to platforms.
 
 SDL must be touched from one thread only (viser-notes), so the backend is created, polled and
-closed on this service's own thread, at 120 Hz (twice the simulation rate: an input is at most
-~8 ms old when a frame uses it). Each device drives at most one platform (the session that
-selected it); a device unplugged makes that platform hold and then return to neutral
-(`Session.joystick_unplugged`), a device plugged in appears in every tab's list.
+closed on this service's own thread, at 60 Hz (an input is at most ~17 ms old when a frame uses
+it; 120 Hz cost ~4 % of a core under the 30-tab load for no visible gain). Each device drives
+at most one platform (the session that selected it); a device unplugged makes that platform
+hold and then return to neutral (`Session.joystick_unplugged`), a device plugged in appears in
+every tab's list.
 
 Mappings are saved per device model in a folder (`--joystick-mappings`), one small TOML file
 each (format in nvmp/joystick_mapping.py); a device without a saved mapping gets the preset its
@@ -23,7 +24,7 @@ from nvmp.joystick_device import DeviceEvent, DeviceInfo, DeviceState, JoystickB
 from nvmp.joystick_mapping import Mapping, MappingError, dumps_mapping, file_stem, loads_mapping, preset_for
 from nvmp.session import Session
 
-POLL_HZ = 120.0
+POLL_HZ = 60.0
 
 # What a listener hears: the service's device list changed, or a button action on a session.
 DevicesListener = Callable[[list[DeviceInfo]], None]

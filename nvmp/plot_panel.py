@@ -18,11 +18,28 @@ import viser
 
 from nvmp.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, render_png
 from nvmp.session import Session
-from nvmp.telemetry import column_names, decimate
+from nvmp.telemetry import WIDTH, column_names, decimate
 
 CHART_HZ = 10.0
 LARGE_HZ = 5.0
-MAX_POINTS = 240
+# Charts sent per 60 Hz tick for ALL tabs together: a chart update costs ~0.25 ms in the tick and
+# its share of viser's event loop (serialising ~12 KB), so the total is capped to keep the 3D
+# frames at 60 Hz. Up to 18 tabs get 10 updates/s; beyond, each tab's rate shrinks (30 tabs: 6/s).
+CHARTS_PER_TICK = 3
+
+
+class ChartBudget:
+    """How many charts may still be sent in this tick (the loop resets it every tick)."""
+
+    def __init__(self, per_tick: int = CHARTS_PER_TICK) -> None:
+        self.per_tick = per_tick
+        self.left = per_tick
+
+    def new_tick(self) -> None:
+        self.left = self.per_tick
+
+
+MAX_POINTS = 120
 DEFAULT_WINDOW_S = 20.0
 DEFAULT_CHART = "dofs"
 # The corner screen sits at the bottom, right of the Status window, clear of the cabin; the large
@@ -44,12 +61,23 @@ def uplot_series(spec: ChartSpec) -> tuple[dict, ...]:
 
 
 class PlotPanel:
-    def __init__(self, client: viser.ClientHandle, session: Session, notify: Callable[[str, str, bool], None]) -> None:
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        session: Session,
+        notify: Callable[[str, str, bool], None],
+        budget: ChartBudget | None = None,
+    ) -> None:
         self.client, self.session, self._notify = client, session, notify
+        self.budget = budget or ChartBudget(per_tick=1_000_000)  # a panel alone is not rationed
         gui = client.gui
         self.specs = chart_specs(session.platform)
         self._titles = {spec.title: key for key, spec in self.specs.items()}
-        self._last = 0.0
+        # Tabs update their charts in different ticks (a phase per tab), not all 30 in one.
+        self._phase = (session.id % 6) / 60.0
+        self._due: float | None = None  # when the charts are sent next
+        self._drawn_frozen = False
+        self._columns = {key: sorted({ser.column for ser in spec.series}) for key, spec in self.specs.items()}
         self._frozen: tuple[np.ndarray, np.ndarray] | None = None  # the window while paused
         # The charts float in a window of their own; their controls sit in the control panel.
         self.panel = gui.add_panel()
@@ -124,7 +152,7 @@ class PlotPanel:
         return self.session.history.window(float(self.window.value))
 
     def _redraw(self) -> None:
-        self._last = -1e9  # at the next refresh
+        self._due, self._drawn_frozen = 0.0, False  # at the next refresh
 
     def refresh(self, now: float) -> None:
         """Called by the 60 Hz loop; sends the visible charts at their rate."""
@@ -132,15 +160,35 @@ class PlotPanel:
         if not keys:
             return
         period = 1.0 / (LARGE_HZ if self.large.value else CHART_HZ)
-        if now - self._last < period or (self._frozen is not None and self._last > 0):
+        if self._due is None:
+            self._due = now + self._phase
+        if now < self._due or (self._frozen is not None and self._drawn_frozen):
             return
-        self._last = now
-        t, rows = self.current_window()
+        if self.budget.left <= 0:
+            return  # due, but this tick's charts are spent: next tick (the loop rotates who is first)
+        self.budget.left -= len(keys)
+        self._due = self._due + period if self._due + period > now else now + period
+        self._drawn_frozen = self._frozen is not None
+        columns = np.array(sorted({c for key in keys for c in self._columns[key]}))
+        if self._frozen is not None:
+            t, rows = self._frozen[0], self._frozen[1][:, columns]
+        else:
+            t, rows = self.session.history.window(float(self.window.value), columns)
         if len(t) < 2:
             return
-        t, rows = decimate(t, rows, MAX_POINTS)
+        t, small = decimate(t, rows, MAX_POINTS)
+        full = np.zeros((len(t), WIDTH))
+        full[:, columns] = small
         for key in keys:
-            self.charts[key].data = chart_arrays(self.specs[key], t, rows)
+            self._send(self.charts[key], chart_arrays(self.specs[key], t, full))
+
+    @staticmethod
+    def _send(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:
+        """`handle.data = data` without viser's generic setter: it casts and compares every
+        element of every array (measured: ~1/3 of the charts' cost at 30 tabs). The message is the
+        one the setter would queue (viser is pinned exactly)."""
+        handle._impl.props.data = data
+        handle._queue_update("data", data)
 
     # ---- exports -----------------------------------------------------------------------------
     def _file_stem(self) -> str:

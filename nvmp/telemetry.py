@@ -128,16 +128,25 @@ class History:
     def clear(self) -> None:
         self._next = self.count = 0
 
-    def window(self, seconds: float) -> tuple[np.ndarray, np.ndarray]:
-        """Times (n,) and rows (n, WIDTH) of the last `seconds`, oldest first (copies)."""
+    def window(self, seconds: float, columns: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Times (n,) and rows (n, WIDTH) of the last `seconds`, oldest first (copies).
+
+        `columns` (indices) picks only those columns: the charts copy what they draw, no more.
+        """
         n = self.count
         if n == 0:
-            return np.zeros(0), np.zeros((0, WIDTH), dtype=np.float32)
+            width = WIDTH if columns is None else len(columns)
+            return np.zeros(0), np.zeros((0, width), dtype=np.float32)
+        # The ring holds at most two runs (older after the write position, newer before it):
+        # slices, not fancy indexing (this runs 300 times a second at 30 tabs).
         start = (self._next - n) % self.capacity
-        order = (start + np.arange(n)) % self.capacity
-        t = self._t[order]
-        keep = t >= t[-1] - seconds - 1e-9
-        return t[keep], self._rows[order[keep]]
+        runs = [slice(start, start + n)] if start + n <= self.capacity else [slice(start, None), slice(0, self._next)]
+        t = np.concatenate([self._t[r] for r in runs]) if len(runs) > 1 else self._t[runs[0]]
+        first = int(np.searchsorted(t, t[-1] - seconds - 1e-9))
+        pick = slice(None) if columns is None else columns
+        rows = [self._rows[r, pick] for r in runs]
+        rows = np.concatenate(rows) if len(rows) > 1 else rows[0]
+        return t[first:].copy(), rows[first:].copy()
 
 
 def decimate(t: np.ndarray, values: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -145,9 +154,10 @@ def decimate(t: np.ndarray, values: np.ndarray, max_points: int) -> tuple[np.nda
 
     `values` is (n, k). The window is cut into max_points / 2 equal buckets (the oldest few rows
     that do not fill one are dropped); each bucket contributes two samples at its first and last
-    time, and each series puts its minimum and maximum there in the order they occurred, so no
-    spike is lost to the stride and a slope keeps its direction. Vectorised: charts of 30 tabs
-    are decimated 10 times a second.
+    time, and each series puts its minimum and maximum there, the maximum first where the series
+    falls across the bucket (last value below the first), so no spike is lost to the stride and a
+    slope keeps its direction. Two `reduceat` calls: charts of 30 tabs are decimated 300 times a
+    second, and numpy's axis reductions on small arrays cost ~50 us each.
     """
     n = len(t)
     if n <= max_points:
@@ -155,15 +165,13 @@ def decimate(t: np.ndarray, values: np.ndarray, max_points: int) -> tuple[np.nda
     buckets = max(1, max_points // 2)
     size = n // buckets
     m = size * buckets
-    v = values[n - m :].reshape(buckets, size, values.shape[1])
-    tt = t[n - m :].reshape(buckets, size)
-    i_min, i_max = v.argmin(axis=1), v.argmax(axis=1)
-    v_min = np.take_along_axis(v, i_min[:, None, :], axis=1)[:, 0, :]
-    v_max = np.take_along_axis(v, i_max[:, None, :], axis=1)[:, 0, :]
-    min_first = i_min <= i_max
+    v, tt = values[n - m :], t[n - m :]
+    starts = np.arange(0, m, size)
+    v_min, v_max = np.minimum.reduceat(v, starts, axis=0), np.maximum.reduceat(v, starts, axis=0)
+    falling = v[starts + size - 1] < v[starts]
     out = np.empty((2 * buckets, values.shape[1]), dtype=values.dtype)
-    out[0::2] = np.where(min_first, v_min, v_max)
-    out[1::2] = np.where(min_first, v_max, v_min)
+    out[0::2] = np.where(falling, v_max, v_min)
+    out[1::2] = np.where(falling, v_min, v_max)
     times = np.empty(2 * buckets)
-    times[0::2], times[1::2] = tt[:, 0], tt[:, -1]
+    times[0::2], times[1::2] = tt[starts], tt[starts + size - 1]
     return times, out
