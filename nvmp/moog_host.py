@@ -1,0 +1,325 @@
+"""NVMP as the host of a real Moog 6DOF2000E: the command sequence and the safety gate.
+
+`MoogHost.step(now, desired, reply)` is called once per frame (60 Hz) and returns the 32-byte
+command to send, or None to send nothing. Pure: no sockets, no clocks.
+
+Phases (the host sequence that works on hardware, ../shared/reference/domain.md section 2):
+
+    disarmed --arm()--> connecting: DOF_MODE holding neutral until a reply arrives
+      -> engaging: ENGAGE holding neutral until the base reports ENGAGED (engage_timeout: park)
+      -> ramp: NEW_POSITION toward the desired pose at ramp_speed of the velocity limits, until
+         caught up (or ramp_timeout)
+      -> streaming: NEW_POSITION at the full limits
+    park() (the stop button), a FAULT state, any latched fault bit, the base leaving ENGAGED or
+    no reply for reply_timeout -> parking: PARK until IDLE -> disarmed (again only by arm()),
+    or fault (PARK, forever) when the base is in a FAULT state or has latched faults; reset() (an
+    operator action) sends RESET until they clear -> disarmed.
+    A base that already reports ENGAGED on connecting is taken over at its feedback pose.
+
+Before arm() nothing is sent: only an operator starts talking to a real base.
+
+The safety gate (`SafetyGate`) decides every pose sent. A desired pose is taken as the new target
+only if it is finite, fresh (desired_time no older than stale_s), within the DOF software limits
+and every leg within its limits, with a small margin; otherwise the last accepted target holds and
+the reason is counted. The pose sent each frame is one nvmp.motion.limit_step toward the target
+(velocity and acceleration limits relative to the previous frame: never a jump), rounded to float32
+as the base will read it, and accepted only if it is legal AND the platform could still stop from
+it, braking at the acceleration limits, through legal poses. Otherwise the gate brakes along the
+stopping path checked on the previous frame, which by induction is legal; so a target whose path
+leaves the legs stops at the boundary instead of crossing it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nvmp import moog_interface as mi
+from nvmp.dofs import HEAVE, as_dofs
+from nvmp.limits import leg_bounds
+from nvmp.motion import limit_step
+from nvmp.platform import Platform
+
+# Margin (m of leg, rad or m of DOF) kept from every limit by accepted targets and poses: far below
+# anything mechanical, far above float32 rounding of the sent values (~3e-8).
+GATE_MARGIN = 1e-5
+RAMP_SPEED = 0.25  # fraction of the velocity limits on the way from neutral to the stream
+STALE_S = 0.1  # a desired pose older than this holds: six frames at 60 Hz
+REPLY_TIMEOUT = 1.0  # s without a reply while engaging or engaged: park
+ENGAGE_TIMEOUT = 20.0  # s [S: MCIS]
+RAMP_TIMEOUT = 20.0  # s [S: MCIS ramps 20 s]
+CAUGHT_UP = 1e-4  # rad, m: the ramp has reached the target
+_HALTED = mi.FAULT_STATES | {mi.DISABLED, mi.INHIBITED}
+
+
+class SafetyGate:
+    """Velocity-, acceleration-, DOF- and leg-limited poses toward a target; see the module docstring."""
+
+    def __init__(self, platform: Platform, dt: float, revision: str = "E11") -> None:
+        self.platform = platform
+        self.dt = float(dt)
+        self.revision = revision
+        self._neutral_heave = float(platform.neutral[HEAVE])
+        self._brake = np.minimum(-platform.acceleration_min, platform.acceleration_max)
+        self.reset(platform.neutral)
+
+    def reset(self, pose: np.ndarray) -> None:
+        """Start at rest at `pose` (which must be legal: neutral, or the feedback of an engaged base)."""
+        self.moog = mi.to_float32(mi.to_moog(pose, self.revision, self._neutral_heave))
+        self.pose = mi.from_moog(self.moog, self.revision, self._neutral_heave)
+        self.velocity = np.zeros(6)
+        self.target = self.pose.copy()
+
+    def legal(self, poses: np.ndarray, margin: float = GATE_MARGIN) -> np.ndarray:
+        """(...,) True where poses (..., 6) are finite, inside the DOF limits and the legs, with `margin`."""
+        p = self.platform
+        poses = as_dofs(poses)
+        finite = np.all(np.isfinite(poses), axis=-1)
+        poses = np.where(finite[..., None], poses, p.neutral)
+        inside = np.all((poses >= p.dof_min + margin) & (poses <= p.dof_max - margin), axis=-1)
+        lengths = p.leg_lengths(poses)
+        lo, hi = leg_bounds(p)
+        legs = np.all((lengths >= lo + margin) & (lengths <= hi - margin), axis=-1)
+        return finite & inside & legs
+
+    def accept(self, desired: object) -> str | None:
+        """Take `desired` (NVMP DOFs) as the target; returns the reason if refused (the target holds)."""
+        try:
+            pose = np.asarray(desired, dtype=np.float64)
+        except (TypeError, ValueError):
+            return "invalid"
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            return "invalid"
+        if not self.legal(pose):
+            return "illegal"
+        self.target = pose.copy()
+        return None
+
+    def _brake_step(self, pose: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One frame of braking every DOF toward rest at the (weaker) acceleration limit."""
+        step = self._brake * self.dt
+        velocity = velocity - np.clip(velocity, -step, step)
+        return pose + velocity * self.dt, velocity
+
+    def _stopping_path(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Poses (k, 6) of braking from (pose, velocity) to rest."""
+        out = []
+        for _ in range(64):  # a few frames at the 6DOF2000E's limits; bounded in any case
+            if not velocity.any():
+                break
+            pose, velocity = self._brake_step(pose, velocity)
+            out.append(pose)
+        return np.array(out).reshape(-1, 6)
+
+    def _take(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`pose` as the base will read it: float32 Moog values and the NVMP pose and velocity from them."""
+        moog = mi.to_float32(mi.to_moog(pose, self.revision, self._neutral_heave))
+        nvmp = mi.from_moog(moog, self.revision, self._neutral_heave)
+        return moog, nvmp, (nvmp - self.pose) / self.dt
+
+    def step(self, speed: float = 1.0) -> tuple[np.ndarray, str]:
+        """Advance one frame; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped')."""
+        p = self.platform
+        candidate, _ = limit_step(p, self.pose, self.velocity, self.target, self.dt, speed)
+        moog, pose, velocity = self._take(candidate)
+        path = np.vstack([pose[None], self._stopping_path(pose, velocity)])
+        verdict = "moved"
+        if not np.all(self.legal(path)):
+            # Brake: one step along the stopping path the previous frame verified.
+            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0])
+            verdict = "braked"
+            if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
+                moog, pose, velocity = self.moog, self.pose, np.zeros(6)
+                verdict = "stopped"
+        self.moog, self.pose, self.velocity = moog, pose, velocity
+        return moog.copy(), verdict
+
+
+class MoogHost:
+    """The host sequence and safety gate for a real 6DOF2000E (see the module docstring)."""
+
+    def __init__(
+        self,
+        platform: Platform,
+        *,
+        revision: str = "E11",
+        rate_hz: float = 60.0,
+        ramp_speed: float = RAMP_SPEED,
+        stale_s: float = STALE_S,
+        reply_timeout: float = REPLY_TIMEOUT,
+        engage_timeout: float = ENGAGE_TIMEOUT,
+        ramp_timeout: float = RAMP_TIMEOUT,
+    ) -> None:
+        self.platform = platform
+        self.revision = revision
+        self.ramp_speed = float(ramp_speed)
+        self.stale_s = float(stale_s)
+        self.reply_timeout = float(reply_timeout)
+        self.engage_timeout = float(engage_timeout)
+        self.ramp_timeout = float(ramp_timeout)
+        self.gate = SafetyGate(platform, 1.0 / rate_hz, revision)
+        self._neutral_moog = mi.to_float32(mi.to_moog(platform.neutral, revision, float(platform.neutral[HEAVE])))
+        self.phase = "disarmed"
+        self._park_requested = False
+        self.reply: mi.Reply | None = None  # the last reply
+        self._t_phase = 0.0
+        self._t_reply = -np.inf
+        self._now = -np.inf
+        self.last_event = ""
+        self.counters: dict[str, int] = dict.fromkeys(
+            ("frames", "sent", "missing", "stale", "invalid", "illegal", "braked", "stopped", "base fault",
+             "reply timeout", "engage timeout"), 0,
+        )  # fmt: skip
+
+    # ---- operator actions -----------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        return self.phase != "disarmed"
+
+    def arm(self) -> None:
+        """Start the sequence (operator only). Ignored unless disarmed."""
+        if self.phase == "disarmed":
+            self._park_requested = False
+            self.gate.reset(self.platform.neutral)
+            self._enter("connecting", "armed")
+
+    def park(self) -> None:
+        """The stop button: park the base now, whatever it is doing.
+
+        Safe to call from another thread than step(): the request is also a flag that the next
+        step() honours, so a step running at the same moment cannot lose it.
+        """
+        if self.phase not in ("disarmed", "fault", "resetting"):
+            self._park_requested = True
+            self._enter("parking", "park requested")
+
+    def reset(self) -> None:
+        """Clear the base's latched faults (operator only, from the fault phase)."""
+        if self.phase == "fault":
+            self._enter("resetting", "reset requested")
+
+    def disarm(self) -> None:
+        """Stop talking to the base; while it is engaged (or engaging) this parks instead."""
+        if self.phase in ("engaging", "ramp", "streaming"):
+            self.park()
+        else:
+            self._enter("disarmed", "disarmed")
+
+    def _enter(self, phase: str, event: str) -> None:
+        self.phase, self._t_phase, self.last_event = phase, max(self._now, self._t_phase), event
+        if phase in ("engaging", "ramp", "streaming"):
+            self._t_reply = max(self._t_reply, self._now)  # the reply timeout counts from here
+
+    # ---- one frame ------------------------------------------------------------------------------
+    def step(
+        self,
+        now: float,
+        desired: np.ndarray | None = None,
+        reply: mi.Reply | None = None,
+        desired_time: float | None = None,
+    ) -> bytes | None:
+        """The command for this frame (None: send nothing).
+
+        `desired` is the pose (NVMP) the chosen platform wants, `desired_time` when it was produced
+        (default: now); `reply` the base's newest decoded reply since the last frame, or None.
+        """
+        self._now = now = max(float(now), self._now)
+        self.counters["frames"] += 1
+        if reply is not None:
+            self.reply, self._t_reply = reply, now
+        if self.phase == "disarmed":
+            return None
+        if self._park_requested:
+            self._park_requested = False
+            if self.phase not in ("parking", "fault", "resetting"):
+                self._enter("parking", "park requested")
+        self._react(now, reply)
+        if self.phase == "disarmed":  # parked or reset just now
+            return None
+        self._take_desired(now, desired, desired_time)
+        word, moog = self._command(now)
+        self.counters["sent"] += 1
+        return mi.encode_command(word, moog)
+
+    def _react(self, now: float, reply: mi.Reply | None) -> None:
+        """Phase changes from the base's reply and the timers."""
+        phase, r = self.phase, reply
+        # A base that faulted, latched a fault bit, or was disabled or inhibited must not move.
+        faulty = r is not None and (r.state in _HALTED or r.faults != 0)
+        if phase == "connecting" and r is not None:
+            if faulty:
+                self._enter("fault", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+            elif r.state == mi.ENGAGED:
+                self._take_over(r)
+            elif r.state == mi.IDLE:
+                self._enter("engaging", "engaging")
+        elif phase in ("engaging", "ramp", "streaming"):
+            if faulty or (r is not None and phase != "engaging" and r.state != mi.ENGAGED):
+                self.counters["base fault"] += 1
+                self._enter("parking", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+            elif now - self._t_reply > self.reply_timeout:
+                self.counters["reply timeout"] += 1
+                self._enter("parking", f"no reply for {self.reply_timeout:g} s")
+            elif phase == "engaging" and r is not None and r.state == mi.ENGAGED:
+                self.gate.reset(self.platform.neutral)
+                self._enter("ramp", "engaged")
+            elif phase == "engaging" and now - self._t_phase > self.engage_timeout:
+                self.counters["engage timeout"] += 1
+                self._enter("parking", f"not engaged after {self.engage_timeout:g} s")
+        elif phase == "parking" and r is not None:
+            if r.state in _HALTED or (r.state == mi.IDLE and r.faults):
+                self._enter("fault", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+            elif r.state == mi.IDLE:
+                self._enter("disarmed", "parked")
+        elif phase == "resetting" and r is not None and not faulty:
+            self._enter("disarmed", "reset")
+
+    def _take_over(self, r: mi.Reply) -> None:
+        """The base is engaged already: continue from where it is, or park if that is not a legal pose."""
+        pose = mi.from_moog(r.feedback, self.revision, float(self.platform.neutral[HEAVE]))
+        if self.gate.legal(pose):
+            self.gate.reset(pose)
+            self._enter("ramp", "took over an engaged base")
+        else:
+            self._enter("parking", "engaged base at an illegal pose")
+
+    def _take_desired(self, now: float, desired: np.ndarray | None, desired_time: float | None) -> None:
+        if self.phase not in ("ramp", "streaming"):
+            return
+        if desired is None:
+            self.counters["missing"] += 1
+        elif desired_time is not None and not now - desired_time <= self.stale_s:
+            self.counters["stale"] += 1
+        else:
+            reason = self.gate.accept(desired)
+            if reason is not None:
+                self.counters[reason] += 1
+
+    def _command(self, now: float) -> tuple[int, np.ndarray]:
+        phase = self.phase
+        if phase == "connecting":
+            return mi.DOF_MODE, self._neutral_moog
+        if phase == "engaging":
+            return mi.ENGAGE, self._neutral_moog
+        if phase in ("ramp", "streaming"):
+            moog, verdict = self.gate.step(self.ramp_speed if phase == "ramp" else 1.0)
+            if verdict != "moved":
+                self.counters[verdict] += 1
+            caught_up = np.max(np.abs(self.gate.target - self.gate.pose)) < CAUGHT_UP
+            if phase == "ramp" and (caught_up or now - self._t_phase > self.ramp_timeout):
+                self._enter("streaming", "streaming")
+            return mi.NEW_POSITION, moog
+        # parking, fault, resetting: the last pose sent rides along (a base reads no position then).
+        return (mi.RESET if phase == "resetting" else mi.PARK), self.gate.moog
+
+    def status(self) -> dict:
+        """Plain-Python snapshot for the GUI."""
+        r = self.reply
+        return {
+            "phase": self.phase,
+            "event": self.last_event,
+            "base_state": None if r is None else r.state_name,
+            "base_faults": [] if r is None else r.fault_names(),
+            "sent_pose": self.gate.pose.tolist(),
+            "target": self.gate.target.tolist(),
+            "counters": dict(self.counters),
+        }

@@ -1,0 +1,327 @@
+"""NVMP as host of a 6DOF2000E: the sequence, the fault reactions and, above all, the safety gate."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from nvmp import Platform
+from nvmp import moog_interface as mi
+from nvmp.dofs import ROLL
+from nvmp.moog_host import GATE_MARGIN, MoogHost, SafetyGate
+
+P = Platform.default()
+DT = 1 / 60
+NEUTRAL_MOOG = mi.to_moog(P.neutral)
+
+
+def reply(state, faults=0, feedback=NEUTRAL_MOOG):
+    return mi.Reply(faults, 0, state | mi.MODE_DOF, np.asarray(feedback, dtype=float))
+
+
+def engaged_host(**kw):
+    """A host through connecting and engaging, on its first ramp frame's doorstep."""
+    host = MoogHost(P, **kw)
+    host.arm()
+    t = 0.0
+    assert mi.decode_command(host.step(t)).word == mi.DOF_MODE
+    t += DT
+    assert mi.decode_command(host.step(t, reply=reply(mi.IDLE))).word == mi.ENGAGE
+    t += DT
+    first = mi.decode_command(host.step(t, P.neutral, reply=reply(mi.ENGAGED)))
+    assert host.phase in ("ramp", "streaming") and first.word == mi.NEW_POSITION
+    return host, t
+
+
+def sent_poses(packets):
+    return np.array([mi.from_moog(mi.decode_command(p).dofs) for p in packets])
+
+
+def assert_within_limits(poses, speed=1.0, start=None):
+    """Every pose legal and inside the DOF limits; frame-to-frame velocity and acceleration within limits."""
+    poses = np.asarray(poses)
+    assert np.all(P.is_legal(poses))
+    assert np.all(poses >= P.dof_min) and np.all(poses <= P.dof_max)
+    start = P.neutral if start is None else start
+    seq = np.vstack([start, start, poses])  # at rest before the stream
+    v = np.diff(seq, axis=0) / DT
+    a = np.diff(v, axis=0) / DT
+    tol_v, tol_a = 1e-5, 1e-2  # float32 rounding of the sent values: ~3e-8 m per frame
+    assert np.all(v <= P.velocity_max * speed + tol_v) and np.all(v >= P.velocity_min * speed - tol_v)
+    assert np.all(a <= P.acceleration_max + tol_a) and np.all(a >= P.acceleration_min - tol_a)
+
+
+# ---- the sequence ----------------------------------------------------------------------------------------
+def test_nothing_is_sent_before_arm():
+    host = MoogHost(P)
+    for k in range(10):
+        assert host.step(k * DT, P.neutral, reply(mi.IDLE)) is None
+    assert not host.armed and host.phase == "disarmed"
+    assert host.reply is not None  # replies are still read (the GUI shows them)
+
+
+def test_connect_engage_ramp_stream_park():
+    host = MoogHost(P, ramp_speed=0.25)
+    host.arm()
+    t = 0.0
+    for _ in range(3):  # DOF_MODE holding neutral until the base answers
+        cmd = mi.decode_command(host.step(t, P.neutral))
+        assert cmd.word == mi.DOF_MODE
+        np.testing.assert_allclose(cmd.dofs, [0, 0, -0.2286, 0, 0, 0], atol=1e-7)
+        t += DT
+    for state in (mi.IDLE, mi.STANDBY, mi.STANDBY):  # ENGAGE holding neutral until ENGAGED
+        cmd = mi.decode_command(host.step(t, P.neutral, reply(state)))
+        assert cmd.word == mi.ENGAGE and host.phase == "engaging"
+        np.testing.assert_allclose(cmd.dofs, NEUTRAL_MOOG, atol=1e-7)
+        t += DT
+    desired = P.neutral + [0.1, 0, 0, 0, 0.05, 0]
+    packets, phases = [], []
+    for _ in range(240):
+        packets.append(host.step(t, desired, reply(mi.ENGAGED)))
+        phases.append(host.phase)
+        t += DT
+    assert {mi.decode_command(p).word for p in packets} == {mi.NEW_POSITION}
+    poses = sent_poses(packets)
+    ramp = np.array(phases) == "ramp"
+    assert ramp[0] and not ramp[-1] and phases[-1] == "streaming"
+    assert_within_limits(poses[ramp], speed=0.25)
+    np.testing.assert_allclose(poses[-1], desired, atol=1e-6)
+    host.park()
+    cmd = mi.decode_command(host.step(t, desired, reply(mi.ENGAGED)))
+    assert cmd.word == mi.PARK and host.phase == "parking"
+    assert mi.decode_command(host.step(t + DT, desired, reply(mi.PARKING))).word == mi.PARK
+    assert host.step(t + 2 * DT, desired, reply(mi.IDLE)) is None  # parked: disarmed, silent
+    assert host.phase == "disarmed" and host.last_event == "parked"
+
+
+def test_takes_over_an_engaged_base_where_it_is():
+    pose = P.neutral + [0.05, 0, 0, 0.02, 0, 0]
+    host = MoogHost(P)
+    host.arm()
+    first = mi.decode_command(host.step(0.0, P.neutral, reply(mi.ENGAGED, feedback=mi.to_moog(pose))))
+    assert first.word == mi.NEW_POSITION and host.phase == "ramp"
+    # The first pose sent is one limited step from where the base is, not a jump to neutral.
+    assert np.max(np.abs(mi.from_moog(first.dofs) - pose)) < 0.01
+
+
+def test_takes_over_an_engaged_base_at_an_illegal_pose_by_parking():
+    host = MoogHost(P)
+    host.arm()
+    bad = P.neutral + [0, 0, 0, 0, 0.25, 0]
+    assert mi.decode_command(host.step(0.0, None, reply(mi.ENGAGED, feedback=mi.to_moog(bad)))).word == mi.PARK
+
+
+def test_e16_sends_heave_zero_at_neutral():
+    host = MoogHost(P, revision="E16")
+    host.arm()
+    np.testing.assert_allclose(mi.decode_command(host.step(0.0)).dofs, [0] * 6, atol=1e-7)
+
+
+# ---- fault reactions -----------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "bad",
+    [reply(mi.ENGAGED, mi.ENVELOPE), reply(mi.FAULT2, mi.WATCHDOG), reply(mi.FAULT1), reply(mi.DISABLED),
+     reply(mi.IDLE), reply(mi.PARKING)],
+)  # fmt: skip
+def test_any_fault_or_unexpected_state_parks(bad):
+    host, t = engaged_host()
+    cmd = mi.decode_command(host.step(t + DT, P.neutral, bad))
+    assert cmd.word == mi.PARK and host.phase in ("parking", "fault")
+    assert host.counters["base fault"] == 1
+
+
+def test_fault_then_operator_reset():
+    host, t = engaged_host()
+    host.step(t + DT, P.neutral, reply(mi.FAULT2, mi.WATCHDOG))
+    assert mi.decode_command(host.step(t + 2 * DT, None, reply(mi.FAULT2, mi.WATCHDOG))).word == mi.PARK
+    assert host.phase == "fault"
+    host.arm()  # arming does nothing in a fault
+    assert host.phase == "fault"
+    host.reset()
+    assert mi.decode_command(host.step(t + 3 * DT, None, reply(mi.FAULT2, mi.WATCHDOG))).word == mi.RESET
+    assert host.step(t + 4 * DT, None, reply(mi.IDLE)) is None and host.phase == "disarmed"
+
+
+def test_latched_fault_before_engage_refuses_to_engage():
+    host = MoogHost(P)
+    host.arm()
+    host.step(0.0)
+    assert mi.decode_command(host.step(DT, None, reply(mi.IDLE, mi.INVALID_FRAME))).word == mi.PARK
+    assert host.phase == "fault"
+
+
+def test_no_reply_parks():
+    host, t = engaged_host(reply_timeout=0.2)
+    for _ in range(11):
+        t += DT
+        assert mi.decode_command(host.step(t, P.neutral)).word == mi.NEW_POSITION
+    t += 0.1
+    assert mi.decode_command(host.step(t, P.neutral)).word == mi.PARK
+    assert host.counters["reply timeout"] == 1
+
+
+def test_engage_timeout_parks():
+    host = MoogHost(P, engage_timeout=0.5)
+    host.arm()
+    host.step(0.0)
+    t = DT
+    while t < 0.6:
+        word = mi.decode_command(host.step(t, None, reply(mi.IDLE if t < DT * 1.5 else mi.STANDBY))).word
+        t += DT
+    assert word == mi.PARK and host.counters["engage timeout"] == 1
+
+
+def test_stop_button_parks_from_every_armed_phase():
+    for frames in (0, 1, 5):
+        host = MoogHost(P)
+        host.arm()
+        for k in range(frames):
+            host.step(k * DT, P.neutral, reply(mi.IDLE if k == 0 else mi.ENGAGED))
+        host.park()
+        assert mi.decode_command(host.step(1.0, P.neutral, None)).word == mi.PARK
+
+
+def test_disarm_while_engaged_parks_instead():
+    host, t = engaged_host()
+    host.disarm()
+    assert host.phase == "parking"
+    host = MoogHost(P)
+    host.arm()
+    host.disarm()
+    assert host.step(0.0) is None
+
+
+# ---- the gate -----------------------------------------------------------------------------------------
+def run_stream(host, t, desired_seq, times=None):
+    out = []
+    for k, d in enumerate(desired_seq):
+        t += DT
+        out.append(host.step(t, d, reply(mi.ENGAGED), None if times is None else times[k]))
+    return t, out
+
+
+@pytest.mark.parametrize(
+    ("bad", "counter"),
+    [
+        (None, "missing"),
+        ([math.nan, 0, 0, 0.2286, 0, 0], "invalid"),
+        ([0, 0, 0, math.inf, 0, 0], "invalid"),
+        ([0, 0, 0], "invalid"),
+        ("neutral", "invalid"),
+        ([0, 0, 0, 0.2286, 0.25, 0], "illegal"),  # surge 0.25: beyond the legs
+        ([0, 0, 0, 0.2286, 1e30, 0], "illegal"),
+        ([0, 0, 0, 0.0, 0, 0], "illegal"),  # the settled pose is below the heave software range
+    ],
+)
+def test_bad_desired_poses_hold_the_last_safe_one(bad, counter):
+    host, t = engaged_host()
+    good = P.neutral + [0.05, 0, 0, 0, 0.03, 0]
+    t, _ = run_stream(host, t, [good] * 120)
+    t, packets = run_stream(host, t, [bad] * 30)
+    poses = sent_poses(packets)
+    np.testing.assert_allclose(poses, np.broadcast_to(good, poses.shape), atol=1e-6)
+    assert host.counters[counter] == 30
+
+
+def test_stale_desired_pose_holds():
+    host, t = engaged_host(stale_s=0.1)
+    good = P.neutral + [0.05, 0, 0, 0, 0, 0]
+    t, _ = run_stream(host, t, [good] * 120)
+    moved = P.neutral + [-0.1, 0, 0, 0, 0, 0]
+    t0 = t
+    t, packets = run_stream(host, t, [moved] * 10, times=[t0 - 0.2] * 10)  # produced 0.2 s ago
+    np.testing.assert_allclose(sent_poses(packets)[-1], good, atol=1e-6)
+    assert host.counters["stale"] == 10
+    t, packets = run_stream(host, t, [moved] * 5, times=[t + (k + 1) * DT for k in range(5)])
+    assert sent_poses(packets)[-1][ROLL] < good[ROLL]  # fresh again: follows
+
+
+def test_a_jump_in_the_desired_pose_is_not_a_jump_in_the_output():
+    host, t = engaged_host(ramp_speed=1.0)
+    far = P.neutral + [0.3, -0.3, 0.3, 0.05, 0.0, 0.0]
+    assert P.is_legal(far)
+    t, packets = run_stream(host, t, [far] * 200 + [P.neutral] * 200)
+    poses = sent_poses(packets)
+    assert_within_limits(poses)
+    assert np.max(np.abs(np.diff(poses, axis=0))) < 0.012  # 0.7 rad/s / 60 Hz at most
+
+
+def test_a_path_that_leaves_the_legs_stops_at_the_boundary():
+    # Both ends legal, the per-DOF limited path between them is not (found by search; leg F long).
+    a = np.array([-0.23, -0.207, 0.12, 0.321, 0.054, 0.033])
+    b = np.array([0.17, 0.28, 0.261, 0.317, -0.027, 0.11])
+    assert P.is_legal(a) and P.is_legal(b)
+    gate = SafetyGate(P, DT)
+    gate.reset(a)
+    assert gate.accept(b) is None
+    poses, verdicts = [], []
+    for _ in range(240):
+        moog, verdict = gate.step()
+        poses.append(mi.from_moog(moog))
+        verdicts.append(verdict)
+    assert "braked" in verdicts and "stopped" not in verdicts
+    assert_within_limits(poses, start=a)
+    assert np.min(P.check(np.array(poses)).margin) >= 0
+
+
+def test_gate_margin_keeps_targets_off_the_limits():
+    gate = SafetyGate(P, DT)
+    edge = P.neutral.copy()
+    edge[ROLL] = P.dof_max[ROLL]
+    assert gate.accept(edge) == "illegal"
+    edge[ROLL] -= 2 * GATE_MARGIN
+    assert gate.accept(edge) is None
+
+
+# ---- property: whatever the desired poses, the sent ones are legal and smooth ---------------------------
+DESIRED = st.one_of(
+    st.none(),
+    arrays(np.float64, 6, elements=st.floats(-0.3, 0.3)).map(lambda o: P.neutral + o),  # often illegal
+    arrays(np.float64, 6, elements=st.floats(-0.08, 0.08)).map(lambda o: P.neutral + o),  # mostly legal
+    arrays(np.float64, 6, elements=st.floats(allow_nan=True, allow_infinity=True)),
+    st.just(P.neutral),
+)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(DESIRED, st.integers(1, 25)), min_size=1, max_size=10), st.floats(0.05, 1.0))
+def test_the_gate_never_sends_an_illegal_or_too_fast_pose(segments, ramp_speed):
+    host, t = engaged_host(ramp_speed=ramp_speed)
+    desired = [d for d, n in segments for _ in range(n)]
+    t, packets = run_stream(host, t, desired)
+    first = sent_poses([host.step(t, None, reply(mi.ENGAGED))])  # one more, a hold
+    poses = np.vstack([sent_poses(packets), first])
+    assert_within_limits(poses)
+    assert host.counters["stopped"] == 0
+    assert np.all(P.check(poses).margin >= 0)
+
+
+def _legal_pool(n=300, seed=5):
+    """Legal poses spread over the whole software range (rejection sampling)."""
+    rng = np.random.default_rng(seed)
+    poses = rng.uniform(P.dof_min, P.dof_max, size=(20 * n, 6))
+    return poses[P.is_legal(poses)][:n]
+
+
+POOL = _legal_pool()
+WIDE = st.integers(0, len(POOL) - 1).map(lambda i: POOL[i])
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.tuples(WIDE, st.integers(10, 60)), min_size=1, max_size=6))
+def test_the_gate_brakes_at_the_legs_on_wide_legal_targets(segments):
+    """Legal targets far apart: the limited path between them often leaves the legs; the gate brakes."""
+    gate = SafetyGate(P, DT)
+    poses, verdicts = [], []
+    for target, frames in segments:
+        gate.accept(target)
+        for _ in range(frames):
+            moog, verdict = gate.step()
+            poses.append(mi.from_moog(moog))
+            verdicts.append(verdict)
+    event("braked" if "braked" in verdicts else "never braked")
+    assert "stopped" not in verdicts
+    assert_within_limits(poses)
