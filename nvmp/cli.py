@@ -185,10 +185,30 @@ def cmd_serve(args: argparse.Namespace) -> int:
             platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file,
             ride=ride, play=args.play and ride is not None, recordings=recordings,
             joystick=None if args.no_joystick else pygame_backend, charts=args.charts,
+            net_host=args.net_host, moog_port=args.moog_port, moog_revision=args.moog_revision,
+            engage_delay=args.engage_delay, net_port=args.net_port, moog_output=args.moog_output,
+            operator_token=args.operator_token,
             joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
         )  # fmt: skip
     except ServeError as exc:
         raise CliError(str(exc)) from exc
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}")
+    return port
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, _port(port)
 
 
 def cmd_meshes(args: argparse.Namespace) -> int:
@@ -274,6 +294,43 @@ def build_parser() -> argparse.ArgumentParser:
         "--charts", choices=("corner", "large", "off"), default="corner",
         help="how every new tab shows its live charts: one in the corner (default), all large, or hidden",
     )  # fmt: skip
+    p.add_argument(
+        "--moog-port",
+        type=_port,
+        metavar="PORT",
+        help="listen like a Moog 6DOF2000E on this UDP port (the hardware's is 991, which needs root)",
+    )
+    p.add_argument(
+        "--moog-revision",
+        choices=("E11", "E16"),
+        default="E11",
+        help="interface heave zero: E11 settled bottom (default), E16 neutral",
+    )
+    p.add_argument(
+        "--engage-delay",
+        type=float,
+        default=11.0,
+        metavar="S",
+        help="the virtual base's engage time (default 11 s, as the hardware)",
+    )
+    p.add_argument("--net-port", type=_port, metavar="PORT", help="receive NVMP frames on this UDP port")
+    p.add_argument(
+        "--net-host",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address the UDP listeners bind (default 127.0.0.1, loopback only)",
+    )
+    p.add_argument(
+        "--moog-output",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="drive a real 6DOF2000E at HOST:PORT (off unless given; the operator arms it in the GUI)",
+    )
+    p.add_argument(
+        "--operator-token",
+        metavar="TOKEN",
+        help="the secret that arms --moog-output (default: a random one, printed at start)",
+    )
     p.add_argument("--no-joystick", action="store_true", help="no joystick input (pygame/SDL is not started)")
     p.add_argument(
         "--joystick-mappings", default="joystick-mappings", metavar="DIR",

@@ -22,15 +22,16 @@ from viser import _messages
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.joystick import JoystickService
 from nvmp.joystick_panel import JoystickPanel
+from nvmp.network_panel import NetworkPanel
 from nvmp.playback import Playback
-from nvmp.plot_panel import PlotPanel
+from nvmp.plot_panel import ChartBudget, PlotPanel
 from nvmp.recorder import Recorder
 from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import SCALING_METHODS, FrameReport, Session
 from nvmp.telemetry import GROUPS
 
-MACHINE_CHOICES = ("keyboard", "demo", "joystick", "ride file")
+MACHINE_CHOICES = ("keyboard", "demo", "joystick", "ride file", "network")
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
 PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
@@ -82,6 +83,10 @@ accelerations against their limits, platform velocity and acceleration, leg forc
 dynamics) and the specific force at the rider's head. Window 5-60 s, Pause, Export the window as
 CSV (60 Hz) or the chart as PNG.
 
+**Network** (when the server runs a network role): follow the virtual Moog base or a stream of
+NVMP frames (machine state network); the operator arms the motion-base output with his token;
+STOP parks the motion base.
+
 **Display**: cabin, model computer, axis triad, leg labels and floor grid each toggle on/off.
 Mouse: drag to orbit, right-drag to pan, wheel to zoom.
 """
@@ -98,6 +103,8 @@ class TraineePanel:
         stats: Callable[[], dict],
         recordings: Path | None = None,
         joystick: JoystickService | None = None,
+        network: tuple[list, object] = ([], None),
+        chart_budget: ChartBudget | None = None,
     ) -> None:
         self.client, self.session, self.scene, self._stats = client, session, scene, stats
         self.recordings = recordings
@@ -131,6 +138,7 @@ class TraineePanel:
             self.step_rad.on_update(lambda e: setattr(session, "step_rad", float(self.step_rad.value)))
 
         self.joystick = JoystickPanel(gui, session, joystick, self._notify)
+        self.network = NetworkPanel(gui, session, network[0], network[1], self._notify)
 
         with gui.add_folder("Ride file"):
             self.upload = gui.add_upload_button(f"Upload ride (.ride, .csv; up to {UPLOAD_LIMIT >> 20} MB)")
@@ -179,7 +187,7 @@ class TraineePanel:
             self.pistons = gui.add_html("")
             self.timing = gui.add_html("")
         self.info.float(x=12, y=12, width=330)
-        self.plots = PlotPanel(client, session, self._notify)
+        self.plots = PlotPanel(client, session, self._notify, chart_budget)
 
         for key, dof in HOTKEYS:
             gui.add_command(f"{DOF_NAMES[dof]} +", hotkey=key).on_trigger(lambda e, dof=dof: self._press(dof, +1))
@@ -344,6 +352,7 @@ class TraineePanel:
             self._notify("Notice", self.session.notices.pop(0))
         self._refresh_ride()
         self.joystick.refresh()
+        self.network.refresh()
         self._set("pistons", self.pistons, pistons_html(self.session, report))
         self._set("status", self.status, status_html(self.session, report))
         if force or now - self._last_timing >= 1.0:
@@ -445,6 +454,9 @@ def head_text(report: FrameReport) -> str:
 
 
 def machine_state_text(session: Session) -> str:
+    if session.machine_state == "network":
+        source = session.network
+        return f"network: {source.label}" if source is not None else "network: no source selected"
     if session.machine_state != "joystick":
         return session.machine_state
     if session.joystick_device is not None:

@@ -28,8 +28,10 @@ from nvmp.gui import CAMERA_HOME, TraineePanel
 from nvmp.joystick import JoystickService, pygame_backend
 from nvmp.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.meshes import load_or_build, slug
+from nvmp.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
 from nvmp.platform import Platform
 from nvmp.playback import Playback
+from nvmp.plot_panel import ChartBudget
 from nvmp.ride import Ride
 from nvmp.scene import PlatformScene
 from nvmp.session import Session, Simulation
@@ -174,12 +176,20 @@ class App:
         joystick: Callable[[], JoystickBackend] | None = pygame_backend,
         joystick_mappings: Path | None = None,
         charts: str = "corner",
+        net_host: str = "127.0.0.1",
+        moog_port: int | None = None,
+        moog_revision: str = "E11",
+        engage_delay: float = 11.0,
+        net_port: int | None = None,
+        moog_output: tuple[str, int] | None = None,
+        operator_token: str | None = None,
     ) -> None:
         check_port_free(host, port)
         self.platform = platform
         self.demo = demo
         self.ride, self.play, self.recordings = ride, play, recordings
         self.charts = charts  # how new tabs show their charts: corner, large or off
+        self.chart_budget = ChartBudget()  # charts sent per tick, all tabs together
         self.stats_file = stats_file
         self.verbose = verbose
         self.parts = load_or_build(platform, MESH_ROOT / slug(platform.name))
@@ -211,6 +221,22 @@ class App:
         # minute at 30 tabs (measured: a few % of a core).
         gc.collect()
         gc.freeze()
+        # Network roles (nvmp/network.py): each only with its option; listeners bind net_host.
+        self.network = NetworkRoles()
+        try:
+            if moog_port is not None:
+                self.network.moog_base = MoogBaseService(
+                    platform, net_host, moog_port, revision=moog_revision, engage_delay=engage_delay
+                )
+            if net_port is not None:
+                self.network.frames = FrameInputService(platform, net_host, net_port)
+            if moog_output is not None:
+                self.network.output = MoogOutput(platform, *moog_output, revision=moog_revision, token=operator_token)
+        except OSError as exc:
+            self.network.close()
+            self.server.stop()
+            raise ServeError(f"cannot open a network port: {exc.strerror or exc}") from exc
+        self.moog_base, self.frames, self.output = self.network.moog_base, self.network.frames, self.network.output
         # Joystick input (pygame/SDL on its own thread); None: no joystick input at all.
         self.joystick: JoystickService | None = None
         if joystick is not None:
@@ -246,7 +272,10 @@ class App:
             session.machine_state = "demo"
             session.demo_phase = 37.0 * session.id  # every trainee's demo differs
         scene = PlatformScene(client, self.platform, self.parts)
-        panel = TraineePanel(client, session, scene, lambda: self._summary, self.recordings, self.joystick)
+        panel = TraineePanel(
+            client, session, scene, lambda: self._summary, self.recordings, self.joystick,
+            (self.network.sources, self.output), self.chart_budget,
+        )  # fmt: skip
         panel.set_chart_view(self.charts)
         buffer = client._websock_connection.get_message_buffer()
         with self._views_lock:
@@ -264,6 +293,8 @@ class App:
             view = self._views.pop(session_id, None)
         if view is not None and self.joystick is not None:
             self.joystick.release(view.session)  # the device is free for another tab
+        if view is not None:
+            self.network.release(view.session)
         if view is not None and view.session.recorder is not None:
             # A tab closed while recording: the file is completed and kept, not lost.
             path = view.session.stop_recording().path
@@ -327,14 +358,20 @@ class App:
                 )
 
     def _tick(self, now: float) -> int:
+        self.network.before_step()
         result = self.simulation.step()
+        self.network.after_step(now, result.sessions, [r.dofs for r in result.reports])
         if not result.sessions:
             return 0
         with self._views_lock:
             views = dict(self._views)
         t = result.scene
         sender = self._sender
-        for i, (session, report) in enumerate(zip(result.sessions, result.reports, strict=True)):
+        self.chart_budget.new_tick()
+        n = len(result.sessions)
+        first = self.stats.ticks % n  # who refreshes first rotates: the chart budget is shared fairly
+        for i in [*range(first, n), *range(first)]:
+            session, report = result.sessions[i], result.reports[i]
             view = views.get(session.id)
             if view is None:
                 continue
@@ -384,6 +421,7 @@ class App:
         self._thread.join(timeout=2)
         if self.joystick is not None:
             self.joystick.stop()
+        self.network.close()
         for view in self.views:  # nothing a trainee recorded is lost on shutdown
             if view.session.recorder is not None:
                 view.session.stop_recording()
@@ -402,6 +440,13 @@ def serve(platform: Platform, host: str, port: int, **options: object) -> int:
     if app.joystick is not None and app.joystick.unavailable is None:
         names = ", ".join(d.name for d in app.joystick.devices()) or "none yet (plug one in any time)"
         print(f"  joysticks: {names}", flush=True)
+    if app.moog_base is not None:
+        print(f"  virtual Moog base: udp {app.moog_base.status()['address']} ({app.moog_base.base.revision})")
+    if app.frames is not None:
+        print(f"  NVMP frames in: udp {app.frames.status()['address']}")
+    if app.output is not None:
+        print(f"  motion base output to udp {app.output.status()['peer']}: off until the operator arms it")
+        print(f"  operator token: {app.output.token}", flush=True)
     if host in ("0.0.0.0", ""):
         for address in lan_addresses():
             print(f"  on the LAN: http://{address}:{port}", flush=True)

@@ -99,6 +99,9 @@ class Session:
         self.joystick_lost: tuple[float, np.ndarray] | None = None  # (sim time, pose) at unplug
         # The charts' data: the last 60 s of telemetry rows, and what the next frame's backward
         # differences need (displayed pose, its rate, leg lengths, their rate; NaN: none yet).
+        # Network machine state: the source followed (nvmp/network.py) and its latest target.
+        self.network = None  # an object with follow(pose) -> (target | None, phase | None) and label
+        self.network_target: np.ndarray | None = None
         self.history = History()
         self.motion = np.full((4, 6), np.nan)
 
@@ -301,6 +304,38 @@ class Session:
             return self.platform.neutral
         return self.target  # joystick chosen but no device selected yet: hold
 
+    # ---- network ---------------------------------------------------------------------------
+    def follow_network(self, source: object) -> None:
+        """Follow a network source from where the platform is (no jump)."""
+        with self.lock:
+            self.last_input = time.perf_counter()
+            self.network = source
+            self.network_target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            self.machine_state = "network"
+            self.speed = 1.0
+            self._leave_park()
+
+    def unfollow_network(self) -> None:
+        with self.lock:
+            self.network = None
+            if self.machine_state == "network":
+                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+                self.machine_state = "keyboard"
+
+    def _follow(self) -> None:
+        """This frame's network target; a source with nothing fresh holds where the platform is."""
+        target, phase = self.network.follow(self.pose)
+        if phase is not None and phase != self.mode:
+            self.mode = phase  # the Moog base's own park/rise phases (same names as ours)
+            self.speed = RETURN_SPEED if phase != "normal" else 1.0
+        if target is not None:
+            self.network_target = np.asarray(target, dtype=float)
+        elif self.network_target is None or self._network_fresh:
+            self.network_target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+        self._network_fresh = target is not None
+
+    _network_fresh = False
+
     # ---- ride files ------------------------------------------------------------------------
     def load_ride(self, playback: Playback, play: bool = False) -> None:
         """Load a ride: the machine state becomes "ride file"; the platform moves to its first frame."""
@@ -363,6 +398,8 @@ class Session:
             return self.playback.pose()
         if self.machine_state == "joystick":
             return self._joystick_target()
+        if self.machine_state == "network" and self.network_target is not None:
+            return self.network_target
         return self.target
 
     @property
@@ -431,6 +468,8 @@ class Simulation:
         for i, s in enumerate(sessions):
             with s.lock:
                 s.sim_time += self.dt
+                if s.machine_state == "network" and s.network is not None:
+                    s._follow()
                 pose[i], velocity[i], speed[i] = s.pose, s.velocity, s.speed
                 if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
                     s.playback.advance(self.dt)

@@ -1,0 +1,259 @@
+"""The network roles of `nvmp serve`, on UDP as the hardware uses it (shell over the pure cores).
+
+1. `MoogBaseService` (--moog-port): NVMP listens like a 6DOF2000E (nvmp/moog_base.py). One
+   virtual base per server. A tab that follows it (machine state "network", source "Moog base")
+   is its platform: the base's target drives that session and that session's pose is the base's
+   feedback. With no tab following, the base moves its own model of the platform, so a host
+   program can run against it head-less. One tab at a time (the feedback is one platform's).
+2. `FrameInputService` (--net-port): NVMP's own frames (nvmp/net_frames.py: "NVMP", sequence,
+   six float32 DOFs). Any number of tabs may follow the same stream; a stream that stops is stale
+   after 0.25 s and the followers hold where they are.
+3. `MoogOutput` (--moog-output HOST:PORT): NVMP as the host of a real base (nvmp/moog_host.py),
+   sending one tab's displayed motion at 60 Hz through the safety gate. Off unless that option
+   is given. Only the operator arms it (the token given with --operator-token, or one printed at
+   start); every tab has the stop button, which parks (a stop anybody can press is the safe side).
+   If the armed tab closes, the base parks: nobody would be left watching it.
+
+Sources plug into `Session.network`: `follow(pose)` returns the target (None: hold) and, for the
+Moog base, its motion phase, which becomes the session's park/rise mode.
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+import threading
+import time
+
+import numpy as np
+
+from nvmp import moog_interface as mi
+from nvmp.moog_base import ENGAGE_DELAY, WATCHDOG_S, VirtualMoogBase
+from nvmp.moog_host import MoogHost
+from nvmp.net_frames import NetworkInput
+from nvmp.platform import Platform
+from nvmp.session import Session
+from nvmp.udp import UdpEndpoint, UdpSender
+
+NET_PORT = 9910  # NVMP frames: not a Moog port, free of the usual services
+
+
+class MoogBaseService:
+    """The virtual 6DOF2000E on UDP; see the module docstring."""
+
+    label = "Moog base"
+
+    def __init__(
+        self,
+        platform: Platform,
+        host: str = "127.0.0.1",
+        port: int = 991,
+        *,
+        revision: str = "E11",
+        engage_delay: float = ENGAGE_DELAY,
+        watchdog_s: float = WATCHDOG_S,
+    ) -> None:
+        self.base = VirtualMoogBase(platform, revision=revision, engage_delay=engage_delay, watchdog_s=watchdog_s)
+        self._lock = threading.Lock()  # the listener's thread and the 60 Hz loop share the base
+        self.holder: Session | None = None
+        self._last_update = 0.0
+        self.endpoint = UdpEndpoint(self._datagram, host, port, name="moog-base")
+
+    def _datagram(self, data: bytes, address: tuple[str, int]) -> bytes | None:
+        with self._lock:
+            return self.base.receive(data, time.perf_counter())
+
+    def follow(self, pose: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+        """The holder's target and phase this frame; its pose is the base's feedback."""
+        with self._lock:
+            self._last_update = time.perf_counter()
+            target = self.base.update(self._last_update, pose)
+            return target, self.base.phase
+
+    def tick(self) -> None:
+        """No tab follows the base: it moves its own model (called by the 60 Hz loop)."""
+        if self.holder is None:
+            with self._lock:
+                self.base.update(time.perf_counter())
+
+    def claim(self, session: Session) -> None:
+        holder = self.holder
+        if holder is not None and holder is not session:
+            raise LookupError(f"the Moog base drives trainee #{holder.id}'s platform")
+        self.holder = session
+
+    def release(self, session: Session) -> None:
+        if self.holder is session:
+            self.holder = None
+
+    def status(self) -> dict:
+        with self._lock:
+            b = self.base
+            return {
+                "address": "{}:{}".format(*self.endpoint.address),
+                "state": b.state_name,
+                "faults": _fault_names(b.faults),
+                "phase": b.phase,
+                "holder": None if self.holder is None else self.holder.id,
+                "counters": dict(b.counters),  # packets, valid, and each reason a datagram was refused
+                "last_error": b.last_error,
+                "udp": self.endpoint.stats(),
+            }
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+
+def _fault_names(word: int) -> list[str]:
+    return [name for bit, name in mi.FAULT_NAMES.items() if word & bit]
+
+
+class FrameInputService:
+    """NVMP frames on UDP, followed by any number of tabs; see the module docstring."""
+
+    label = "NVMP frames"
+
+    def __init__(self, platform: Platform, host: str = "127.0.0.1", port: int = NET_PORT) -> None:
+        self.platform = platform
+        self.input = NetworkInput()
+        self.endpoint = UdpEndpoint(self._datagram, host, port, name="nvmp-frames")
+
+    def _datagram(self, data: bytes, address: tuple[str, int]) -> None:
+        self.input.receive(data, time.perf_counter())  # PacketError: counted by the endpoint
+        return None
+
+    def follow(self, pose: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+        # A frame is a target like any other input: finite is checked by the decoder, the software
+        # limits and the legs by the session's clamp and scaling.
+        return self.input.pose(time.perf_counter()), None
+
+    def claim(self, session: Session) -> None:
+        pass  # a stream can be followed by many
+
+    def release(self, session: Session) -> None:
+        pass
+
+    def status(self) -> dict:
+        fresh = self.input.pose(time.perf_counter()) is not None
+        return {"address": "{}:{}".format(*self.endpoint.address), "fresh": fresh, "udp": self.endpoint.stats()}
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+
+class MoogOutput:
+    """One tab's motion to a real 6DOF2000E through `MoogHost`'s sequence and safety gate."""
+
+    def __init__(
+        self,
+        platform: Platform,
+        host: str,
+        port: int,
+        *,
+        revision: str = "E11",
+        token: str | None = None,
+        rate_hz: float = 60.0,
+    ) -> None:
+        self.host = MoogHost(platform, revision=revision, rate_hz=rate_hz)
+        self.sender = UdpSender(host, port)
+        self.token = token or secrets.token_urlsafe(12)
+        self.session: Session | None = None  # the tab whose motion goes out
+        self._lock = threading.Lock()
+        self.bad_replies = 0
+
+    def authorised(self, token: str) -> bool:
+        return hmac.compare_digest(token.encode(), self.token.encode())
+
+    def arm(self, session: Session, token: str) -> str | None:
+        """Operator: send this session's motion. Returns why not, or None."""
+        if not self.authorised(token):
+            return "wrong operator token"
+        with self._lock:
+            if self.host.armed and self.session is not session:
+                return f"already armed for trainee #{self.session.id}'s platform; stop it first"
+            self.session = session
+            self.host.arm()
+        return None
+
+    def stop(self) -> None:
+        """The stop button (anybody): park the base now."""
+        with self._lock:
+            self.host.park()
+
+    def reset(self, token: str) -> str | None:
+        if not self.authorised(token):
+            return "wrong operator token"
+        with self._lock:
+            self.host.reset()
+        return None
+
+    def forget(self, session: Session) -> None:
+        """The armed tab closed: park (nobody is left to press stop)."""
+        with self._lock:
+            if self.session is session:
+                self.host.park()
+                self.session = None
+
+    def step(self, now: float, desired: np.ndarray | None) -> None:
+        """One frame (the 60 Hz loop): newest reply in, the gated command out."""
+        reply = None
+        for data in self.sender.receive():
+            try:
+                reply = mi.decode_reply(data)
+            except mi.PacketError:
+                self.bad_replies += 1
+        with self._lock:
+            command = self.host.step(now, desired, reply, now)
+        if command is not None:
+            self.sender.send(command)
+
+    def status(self) -> dict:
+        with self._lock:
+            status = self.host.status()
+            status["session"] = None if self.session is None else self.session.id
+        status["peer"] = "{}:{}".format(*self.sender.peer)
+        status["bad_replies"] = self.bad_replies
+        return status
+
+    def close(self) -> None:
+        self.sender.close()
+
+
+class NetworkRoles:
+    """The roles a server runs (any may be None), and what the 60 Hz loop does with them."""
+
+    def __init__(
+        self,
+        moog_base: MoogBaseService | None = None,
+        frames: FrameInputService | None = None,
+        output: MoogOutput | None = None,
+    ) -> None:
+        self.moog_base, self.frames, self.output = moog_base, frames, output
+
+    @property
+    def sources(self) -> list[MoogBaseService | FrameInputService]:
+        return [s for s in (self.moog_base, self.frames) if s is not None]
+
+    def before_step(self) -> None:
+        base = self.moog_base
+        if base is not None and (base.holder is None or base.holder.network is not base):
+            base.tick()  # nobody follows the virtual base: it moves its own model
+
+    def after_step(self, now: float, sessions: list[Session], displayed: list[np.ndarray]) -> None:
+        """Send the armed session's displayed pose (None if it is gone) through the output."""
+        if self.output is not None:
+            armed = self.output.session
+            desired = next((d for s, d in zip(sessions, displayed, strict=True) if s is armed), None)
+            self.output.step(now, desired)
+
+    def release(self, session: Session) -> None:
+        """A tab closed."""
+        if self.moog_base is not None:
+            self.moog_base.release(session)
+        if self.output is not None:
+            self.output.forget(session)  # parks if this tab was armed
+
+    def close(self) -> None:
+        for role in (self.moog_base, self.frames, self.output):
+            if role is not None:
+                role.close()

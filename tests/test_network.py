@@ -1,0 +1,266 @@
+"""The network roles end to end on loopback UDP, with the simulation stepping in real time.
+
+The virtual Moog base is driven by an independent peer written from the documented packet
+layout (tests/moog_test_peer.py imports nothing from nvmp); NVMP's host output drives NVMP's
+virtual base; NVMP frames come from a plain socket.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+from moog_test_peer import (
+    ENGAGE,
+    ENGAGED,
+    FAULT2,
+    IDLE,
+    NEUTRAL_E11,
+    NEW_POSITION,
+    PARK,
+    WATCHDOG,
+    FakeBase,
+    PeerHost,
+    command,
+)
+
+from nvmp.dofs import PITCH, ROLL, SURGE
+from nvmp.net_frames import encode_frame
+from nvmp.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
+from nvmp.platform import Platform
+from nvmp.session import Session, Simulation
+
+P = Platform.default()
+
+
+class Loop:
+    """What App._tick does with the network roles, at 60 Hz in the test's thread."""
+
+    def __init__(self, roles: NetworkRoles, *sessions: Session) -> None:
+        self.roles = roles
+        self.sim = Simulation(P)
+        for s in sessions:
+            self.sim.add(s)
+        self.next = time.perf_counter()
+
+    def run(self, seconds: float, each=None) -> None:
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            self.roles.before_step()
+            result = self.sim.step()
+            self.roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
+            if each is not None:
+                each()
+            self.next += 1 / 60
+            time.sleep(max(0.0, self.next - time.perf_counter()))
+
+    def until(self, predicate, timeout: float, what: str, each=None) -> None:
+        end = time.perf_counter() + timeout
+        while time.perf_counter() < end:
+            self.run(1 / 30, each)
+            if predicate():
+                return
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def legal_all_along(poses) -> bool:
+    return all(P.is_legal(p) for p in poses)
+
+
+def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform():
+    base = MoogBaseService(P, port=0, engage_delay=0.3)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        base.claim(session)
+        session.follow_network(base)
+        loop.run(0.2)
+        assert session.mode == "parked"  # the base starts settled (POWER_UP -> IDLE)
+        assert peer.exchange(ENGAGE)["state"] in (2, ENGAGED)  # STANDBY while engaging
+
+        def keep_alive():
+            peer.exchange(ENGAGE)
+
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED", keep_alive)
+        np.testing.assert_allclose(session.pose, P.neutral, atol=1e-6)
+        # Stream a roll to 0.15 rad and a pitch of 0.1 rad in Moog's convention (pitch negated).
+        target = (0.15, -0.1, -0.2286, 0.05, 0.0, 0.0)
+        replies = []
+        loop.run(2.0, lambda: replies.append(peer.exchange(NEW_POSITION, target)))
+        assert session.pose[ROLL] == pytest.approx(0.15, abs=1e-6)
+        assert session.pose[PITCH] == pytest.approx(0.1, abs=1e-6)
+        assert session.pose[SURGE] == pytest.approx(0.05, abs=1e-6)
+        # The reply's feedback is the platform's actual pose, in Moog's order and signs.
+        fb = replies[-1]["feedback"]
+        assert fb[0] == pytest.approx(0.15, abs=1e-5) and fb[1] == pytest.approx(-0.1, abs=1e-5)
+        assert fb[2] == pytest.approx(-0.2286, abs=1e-5)
+        # A command beyond the legs is refused: the platform holds, the fault bit is latched.
+        far = (0.3, -0.3, -0.2286, 0.2, 0.3, 0.2)
+        reply = {}
+        loop.run(0.5, lambda: reply.update(peer.exchange(NEW_POSITION, far)))
+        assert reply["faults"] & 0x0002 and reply["state"] == ENGAGED
+        assert session.pose[ROLL] == pytest.approx(0.15, abs=1e-6)
+        # PARK: the platform settles and the base goes back to IDLE.
+        loop.until(lambda: peer.exchange(PARK)["state"] == IDLE, 15, "IDLE after PARK")
+        assert session.mode == "parked" and session.pose[3] == pytest.approx(0.0, abs=1e-6)
+    finally:
+        peer.close()
+        base.close()
+
+
+def test_a_stream_that_stops_trips_the_watchdog_and_the_platform_parks():
+    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        base.claim(session)
+        session.follow_network(base)
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
+        loop.run(0.5)  # the host went silent for 0.5 s (watchdog 0.1 s)
+        status = base.status()
+        assert status["state"] == "FAULT2" and "WATCHDOG" in status["faults"]
+        loop.until(lambda: session.mode == "parked", 15, "the platform to park")
+        reply = peer.exchange(NEW_POSITION)  # a host coming back sees the fault
+        assert reply["state"] == FAULT2 and reply["faults"] & WATCHDOG
+    finally:
+        peer.close()
+        base.close()
+
+
+def test_bad_packets_are_counted_and_never_move_the_platform_out_of_its_limits():
+    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        base.claim(session)
+        session.follow_network(base)
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
+        nan = struct.pack(">I6fI", NEW_POSITION, float("nan"), 0, -0.2286, 0, 0, 0, 0)
+        unknown = struct.pack(">I6fI", 999, *NEUTRAL_E11, 0)
+        poses = []
+        rounds = []
+
+        def abuse():
+            rounds.append(1)
+            for data in (nan, unknown, b"\x01" * 31, b"\x02" * 33, b"x" * 4000):
+                for _ in range(40):
+                    flood.sendto(data, base.endpoint.address)
+            peer.exchange(NEW_POSITION, (0.1, 0.0, -0.2286, 0.0, 0.0, 0.0))
+            poses.append(session.pose.copy())
+
+        loop.run(1.0, abuse)
+        status = base.status()
+        counts, udp = status["counters"], status["udp"]
+        n = 40 * len(rounds)  # of each kind; the last round's may still be on their way
+        for kind in ("nan", "unknown word"):
+            assert n - 40 <= counts[kind] <= n
+        assert 2 * n - 80 <= counts["size"] <= 2 * n and n - 40 <= udp["oversize"] <= n
+        assert udp["kernel_drops"] == 0
+        assert status["faults"] == ["INVALID_FRAME"] or "INVALID_FRAME" in status["faults"]
+        assert base.endpoint.alive and legal_all_along(poses)
+        assert session.pose[ROLL] == pytest.approx(0.1, abs=1e-6)  # the valid stream still drives it
+    finally:
+        flood.close()
+        peer.close()
+        base.close()
+
+
+def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
+    base = MoogBaseService(P, port=0, engage_delay=0.3)
+    output = MoogOutput(P, *base.endpoint.address, token="s3cret")
+    source, follower = Session(P), Session(P)
+    loop = Loop(NetworkRoles(moog_base=base, output=output), source, follower)
+    try:
+        base.claim(follower)
+        follower.follow_network(base)
+        loop.run(3.0)  # the source rises to neutral
+        assert output.arm(source, "guess") == "wrong operator token" and not output.host.armed
+        assert output.arm(source, "s3cret") is None
+        loop.until(lambda: output.status()["phase"] == "streaming", 15, "the host to stream")
+        assert base.status()["state"] == "ENGAGED"
+        source.set_dof(ROLL, 0.12)
+        source.set_dof(SURGE, -0.05)
+        sent = []
+        loop.run(3.0, lambda: sent.append(output.host.gate.pose.copy()))
+        np.testing.assert_allclose(follower.pose, source.pose, atol=1e-5)
+        assert follower.pose[ROLL] == pytest.approx(0.12, abs=1e-5)
+        v = np.diff(np.array(sent), axis=0) * 60
+        assert np.all(v <= P.velocity_max + 1e-6) and np.all(v >= P.velocity_min - 1e-6)
+        assert legal_all_along(sent)
+        output.stop()
+        loop.until(lambda: base.status()["state"] == "IDLE", 20, "the base to park")
+        loop.until(lambda: follower.mode == "parked", 10, "the follower to settle")
+        assert not output.host.armed  # parked: arming again is the operator's call
+    finally:
+        output.close()
+        base.close()
+
+
+def test_nvmp_host_against_an_independent_fake_base_parks_on_a_closed_tab():
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    output = MoogOutput(P, *fake.address, token="t")
+    source = Session(P)
+    loop = Loop(NetworkRoles(output=output), source)
+    try:
+        loop.run(3.0)
+        assert not fake.received()  # nothing leaves NVMP before the operator arms it
+        output.arm(source, "t")
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+        output.forget(source)  # the armed tab closed
+        loop.until(lambda: output.status()["phase"] == "disarmed", 10, "park, then disarmed")
+        words = [w for w, _ in fake.received()]
+        assert words[0] == 170 and ENGAGE in words and NEW_POSITION in words and words[-1] == PARK
+    finally:
+        output.close()
+        fake.close()
+
+
+def test_network_frames_drive_any_number_of_tabs_and_a_silent_stream_holds():
+    frames = FrameInputService(P, port=0)
+    a, b = Session(P), Session(P)
+    loop = Loop(NetworkRoles(frames=frames), a, b)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        loop.run(3.0)
+        a.follow_network(frames)
+        b.follow_network(frames)
+        seq = iter(range(1_000_000))
+        pose = P.neutral.copy()
+        pose[ROLL] = 0.1
+
+        def send():
+            sender.sendto(encode_frame(next(seq), pose), frames.endpoint.address)
+
+        loop.run(2.0, send)
+        assert a.pose[ROLL] == pytest.approx(0.1, abs=1e-6) and b.pose[ROLL] == pytest.approx(0.1, abs=1e-6)
+        # Garbage and a stale stream: counted, and the platforms hold where they are.
+        for data in (b"NVMP" + b"\x00" * 10, b"XXXX" + b"\x00" * 28, encode_frame(5, pose)[:-1]):
+            sender.sendto(data, frames.endpoint.address)
+        loop.run(1.0)
+        assert frames.status()["udp"]["bad"] >= 3 and not frames.status()["fresh"]
+        assert a.pose[ROLL] == pytest.approx(0.1, abs=1e-6)
+        assert a.machine_state == "network"
+    finally:
+        sender.close()
+        frames.close()
+
+
+def test_the_moog_base_follows_one_tab_at_a_time():
+    base = MoogBaseService(P, port=0)
+    a, b = Session(P), Session(P)
+    try:
+        base.claim(a)
+        with pytest.raises(LookupError, match=f"trainee #{a.id}"):
+            base.claim(b)
+        base.release(a)
+        base.claim(b)
+        assert base.status()["holder"] == b.id
+    finally:
+        base.close()
