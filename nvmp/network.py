@@ -92,7 +92,7 @@ class MoogBaseService:
             return {
                 "address": "{}:{}".format(*self.endpoint.address),
                 "state": b.state_name,
-                "faults": _fault_names(b.faults),
+                "faults": mi.describe_faults(b.faults),
                 "phase": b.phase,
                 "holder": None if self.holder is None else self.holder.id,
                 "counters": dict(b.counters),  # packets, valid, and each reason a datagram was refused
@@ -102,10 +102,6 @@ class MoogBaseService:
 
     def close(self) -> None:
         self.endpoint.close()
-
-
-def _fault_names(word: int) -> list[str]:
-    return [name for bit, name in mi.FAULT_NAMES.items() if word & bit]
 
 
 class FrameInputService:

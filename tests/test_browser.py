@@ -386,3 +386,75 @@ def test_charts_show_export_pause_and_grow_to_the_large_view(trainee):
     trainee.screenshot("charts-large.png")
     trainee.page.get_by_text("Large view (all charts)").click()
     wait_for(lambda: sum(h.visible for h in plots.charts.values()) == 1, 5, "back to the corner")
+
+
+@pytest.fixture(scope="module")
+def networked(tmp_path_factory):
+    """A second server in this process with every network role: a virtual base, NVMP frames, and
+    the host output pointed at an independent fake base (tests/moog_test_peer.py)."""
+    from moog_test_peer import FakeBase
+
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    server = App(
+        Platform.default(), "127.0.0.1", free_port(), verbose=False, joystick=None, charts="off",
+        moog_port=0, net_port=0, engage_delay=0.3, moog_output=fake.address, operator_token="op-secret",
+    )  # fmt: skip
+    yield server, fake
+    server.stop()
+    fake.close()
+
+
+def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_output(networked, browser):
+    from moog_test_peer import ENGAGE, ENGAGED, NEW_POSITION, PARK, PeerHost
+
+    app, fake = networked
+    trainee = Trainee(app, browser)
+    peer = PeerHost(app.moog_base.endpoint.address)
+    try:
+        s = trainee.session
+        trainee.page.get_by_text("Network", exact=True).click()
+        port = app.moog_base.endpoint.address[1]
+        trainee.choose("Follow", f"Moog base (udp 127.0.0.1:{port})")
+        wait_for(lambda: s.machine_state == "network" and s.network is app.moog_base, 10, "following the base")
+        wait_for(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 15, "the base to engage")
+        import threading
+
+        streaming = threading.Event()
+
+        def stream():  # a host streaming a roll at ~60 Hz
+            while not streaming.is_set():
+                peer.exchange(NEW_POSITION, (0.1, 0.0, -0.2286, 0.0, 0.0, 0.0))
+                time.sleep(1 / 60)
+
+        host = threading.Thread(target=stream, daemon=True)
+        host.start()
+        try:
+            wait_for(lambda: s.pose[0] == pytest.approx(0.1, abs=1e-5), 10, "the streamed roll")
+            trainee.page.wait_for_selector("text=ENGAGED, faults none", timeout=10_000)
+            trainee.page.wait_for_selector("text=network: Moog base", timeout=10_000)
+            trainee.screenshot("network.png")
+        finally:
+            streaming.set()
+            host.join()
+        peer.exchange(PARK)
+        # The output: nothing leaves NVMP until the operator's token arms it.
+        # viser's text box is not the target of its label: find it in the label's row.
+        box = trainee.page.locator('label:text-is("Operator token")').locator("xpath=../../..").locator("input")
+        box.fill("guess")
+        box.press("Enter")
+        trainee.click_button("Arm: send this platform to the motion base")
+        trainee.page.wait_for_selector("text=wrong operator token", timeout=10_000)
+        assert not fake.received() and not app.output.host.armed
+        box.fill("op-secret")
+        box.press("Enter")
+        panel = next(v.panel.network for v in app.views if v.session is s)
+        wait_for(lambda: panel.token.value == "op-secret", 10, "the token to reach the server")
+        trainee.click_button("Arm: send this platform to the motion base")
+        wait_for(lambda: app.output.status()["phase"] == "streaming", 15, "the output to stream")
+        trainee.click_button("STOP: park the motion base")
+        wait_for(lambda: app.output.status()["phase"] == "disarmed", 15, "the base to park")
+        words = [w for w, _ in fake.received()]
+        assert words[0] == 170 and NEW_POSITION in words and words[-1] == PARK
+    finally:
+        peer.close()
+        trainee.close()

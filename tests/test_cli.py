@@ -162,3 +162,18 @@ def test_analyze_a_sample_ride_with_its_dynamics(capsys):
     # A slow, smooth vehicle as commanded: the rider feels within a few percent of 1 g.
     assert 0.9 < d["head_specific_force_min_g"] < 1 < d["head_specific_force_max_g"] < 1.1
     assert d["force_limit_frames"] == 0 and d["force_limit_first_frame"] is None
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--moog-output", "991"], "expected HOST:PORT"),
+        (["--moog-output", "base:99999"], "not a port number"),
+        (["--moog-port", "x"], "not a port number"),
+    ],
+)
+def test_serve_network_options_are_checked(args, message):
+    result = subprocess.run(
+        [sys.executable, "-m", "nvmp.cli", "serve", *args], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 2 and message in result.stderr

@@ -24,7 +24,6 @@ from moog_test_peer import (
     WATCHDOG,
     FakeBase,
     PeerHost,
-    command,
 )
 
 from nvmp.dofs import PITCH, ROLL, SURGE

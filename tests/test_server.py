@@ -60,3 +60,13 @@ def test_tick_stats_window_is_bounded():
 
 def test_lan_addresses_are_not_loopback():
     assert all(not a.startswith("127.") for a in lan_addresses())
+
+
+def test_a_busy_udp_port_for_the_moog_base_is_an_error_and_frees_the_web_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        udp = busy.getsockname()[1]
+        web = free_port()
+        with pytest.raises(ServeError, match="cannot open a network port"):
+            App(Platform.default(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
+    check_port_free("127.0.0.1", web)  # the web server was stopped again
