@@ -43,9 +43,10 @@ MAX_POINTS = 120
 DEFAULT_WINDOW_S = 20.0
 DEFAULT_CHART = "dofs"
 # The corner screen sits at the bottom, right of the Status window, clear of the cabin; the large
-# view takes the 3D view's place (negative y: measured from the bottom edge).
+# view takes the 3D view's and the Status window's place, left of the control panel on a
+# 1280-pixel screen (negative y: measured from the bottom edge).
 CORNER = {"x": 354, "y": -12, "width": 420}
-LARGE = {"x": 354, "y": 12, "width": 900}
+LARGE = {"x": 12, "y": 12, "width": 910}
 
 
 def uplot_series(spec: ChartSpec) -> tuple[dict, ...]:
