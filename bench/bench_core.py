@@ -383,6 +383,49 @@ def bench_ride(p: Platform, frames: int, loop_frames: int, rows: list[Row], info
     info["ride"] = stats
 
 
+def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> None:
+    """Leg forces along a ride (what `nvmp analyze` adds) and per 60 Hz tick for 30 tabs."""
+    from nvmp.analysis import analyze
+    from nvmp.dynamics import frame_dynamics, sampled_rates, solve_dynamics
+
+    log(f"dynamics: {frames:,} frames and the live loop's 30 platforms ...")
+    ride = synthetic_ride(p, frames)
+    rates, accels = sampled_rates(ride, RATE_HZ)
+    t_ride = best_seconds(lambda: solve_dynamics(p, ride, rates, accels), 3)
+    t_analyze = best_seconds(lambda: analyze(p, ride), 2)
+    t_scale = best_seconds(lambda: scale(p, ride), 3)
+    minutes = frames / RATE_HZ / 60
+    rows.append(
+        Row(f"leg forces + head, {minutes:g}-min ride", t_ride, "s", None, "", False, stat="best", key="dyn_ride_s")
+    )
+    rows.append(
+        Row(f"nvmp analyze, {minutes:g}-min ride (both methods, dynamics)", t_analyze, "s", t_scale,
+            "heuristic scaling alone", False, stat="best", key="analyze_s")
+    )  # fmt: skip
+    rng = np.random.default_rng(SEED)
+    x = p.neutral + rng.uniform(-0.05, 0.05, (30, 6))
+    v, a = rng.uniform(-0.3, 0.3, (30, 6)), rng.uniform(-3, 3, (30, 6))
+    ik = p.inverse(x)
+    t_fast = median_us(lambda: frame_dynamics(p, ik, x, v, a), 2_000)
+    t_general = median_us(lambda: solve_dynamics(p, x, v, a), 500)
+    rows.append(
+        Row("dynamics of one tick, 30 platforms (live loop path)", t_fast, "us", t_general,
+            "general solve_dynamics, same poses", False, key="dyn_tick_us")
+    )  # fmt: skip
+    from nvmp.ride import Ride, decode_binary, encode_binary
+
+    data = encode_binary(Ride(ride), p)
+    t_decode = best_seconds(lambda: decode_binary(data, p), 3)
+    t_encode = best_seconds(lambda: encode_binary(Ride(ride), p), 3)
+    rows.append(
+        Row(f"decode a {minutes:g}-min 16-bit ride", t_decode, "s", None, "", False, stat="best", key="decode_s")
+    )
+    rows.append(
+        Row(f"encode a {minutes:g}-min 16-bit ride", t_encode, "s", None, "", False, stat="best", key="encode_s")
+    )
+    info["dynamics"] = {"frames": frames}
+
+
 def machine_info() -> dict:
     model = pyplatform.processor()
     if not model:
@@ -495,6 +538,7 @@ def main(argv: list[str] | None = None) -> int:
     bench_single_pose(p, calls=20_000 // k, rows=rows, info=info)
     bench_forward(p, calls=1_000 // k, rows=rows, info=info)
     bench_ride(p, frames=RIDE_FRAMES // k, loop_frames=5_000 // k, rows=rows, info=info)
+    bench_dynamics(p, frames=RIDE_FRAMES // k, rows=rows, info=info)
     elapsed = time.perf_counter() - start
     machine = machine_info()
     if args.json:

@@ -3,7 +3,6 @@
 import argparse
 import io
 import json
-import math
 
 import numpy as np
 import pytest
@@ -350,22 +349,15 @@ def test_paper_formatting():
 
 
 # ---- speed -------------------------------------------------------------------------------------
-def test_a_45_minute_ride_is_fast():
-    """162,000 frames, both methods and the dynamics: under a second on a quiet machine (about 0.35-0.8 s)."""
-    import time
-
+def test_a_45_minute_ride_is_analyzed_whole():
+    """162,000 frames, both methods and the dynamics (its speed is measured by bench/bench_core.py)."""
     rng = np.random.default_rng(3)
     t = np.arange(162_000) / 60
     half = (P.dof_max - P.dof_min) / 2
     waves = np.sin(2 * np.pi * t[:, None, None] * rng.uniform(0.05, 1.5, (3, 6)) + rng.uniform(0, 6, (3, 6)))
     ride = P.neutral + 0.5 * half * waves.sum(axis=1) / 3
-    best = math.inf
-    for _ in range(2):
-        start = time.perf_counter()
-        a = analyze(P, ride)
-        best = min(best, time.perf_counter() - start)
-    assert 0 < a.violated < a.frames
-    assert best < 2.0  # generous: CI machines are shared
+    a = analyze(P, ride)
+    assert a.frames == 162_000 and 0 < a.violated < a.frames
 
 
 # ---- plot --------------------------------------------------------------------------------------

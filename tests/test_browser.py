@@ -333,6 +333,16 @@ def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neu
         trainee.page.wait_for_selector("text=joystick: Browser test stick (position)", timeout=10_000)
         trainee.page.wait_for_selector("text=+1.00", timeout=10_000)  # the live view of axis 0
         trainee.screenshot("joystick.png")
+        # A button mapped to record starts and stops a recording (the panel owns the files).
+        JOYSTICKS.set_button(stick, 2, False)
+        s.set_joystick_mapping(s.joystick.mapping.with_button("record", 2))
+        time.sleep(0.1)
+        JOYSTICKS.set_button(stick, 2, True)
+        wait_for(lambda: s.recorder is not None, 10, "the record button to start recording")
+        JOYSTICKS.set_button(stick, 2, False)
+        time.sleep(0.5)
+        JOYSTICKS.set_button(stick, 2, True)
+        wait_for(lambda: s.recorder is None, 10, "the record button to stop recording")
         JOYSTICKS.unplug(stick)
         stick = None
         trainee.page.wait_for_selector("text=was unplugged", timeout=10_000)

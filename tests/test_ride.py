@@ -2,7 +2,6 @@
 
 import math
 import struct
-import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -409,10 +408,8 @@ def test_huge_file_is_refused_before_reading(tmp_path, monkeypatch):
         raise AssertionError("read_ride opened a file it should have refused")
 
     monkeypatch.setattr(ride_module, "open", no_open, raising=False)
-    start = time.perf_counter()
     with pytest.raises(RideError) as info:
-        read_ride(path, P)
-    assert time.perf_counter() - start < 0.5
+        read_ride(path, P)  # refused by its size alone: no_open proves nothing was read
     assert one_line(info.value) == f"{path}: 500.0 MB is over the 100.0 MB limit for ride files"
     with pytest.raises(RideError, match=r"huge\.csv: 500\.0 MB is over the 1\.0 MB limit"):
         read_ride(path.rename(tmp_path / "huge.csv"), P, max_bytes=2**20)
@@ -587,20 +584,13 @@ def test_fuzz_decode_upload(name, data):
         check_ride(ride)
 
 
-# ---- speed -----------------------------------------------------------------------------------------------
-def test_45_minutes_decode_and_encode_fast():
+# ---- a whole 45-minute ride (codec speed: bench/bench_core.py) --------------------------------------
+def test_45_minutes_round_trip_through_the_binary_format():
     frames = 45 * 60 * 60  # 162,000
     rng = np.random.default_rng(7)
     ride = Ride(P.dof_min + rng.random((frames, 6)) * (P.dof_max - P.dof_min))
     data = encode_binary(ride, P)
     assert len(data) == frames * 12
-    best_decode = best_encode = math.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        back = decode_binary(data, P)
-        best_decode = min(best_decode, time.perf_counter() - start)
-        start = time.perf_counter()
-        encode_binary(back, P)
-        best_encode = min(best_encode, time.perf_counter() - start)
+    back = decode_binary(data, P)
     assert back.frames == frames
-    assert best_decode < 0.1 and best_encode < 0.1  # typically ~5 and ~9 ms; generous for slow CI
+    assert encode_binary(back, P) == data  # decode -> encode is exact on the 16-bit grid
