@@ -71,10 +71,9 @@ class MoogBaseService:
             return target, self.base.phase
 
     def tick(self) -> None:
-        """No tab follows the base: it moves its own model (called by the 60 Hz loop)."""
-        if self.holder is None:
-            with self._lock:
-                self.base.update(time.perf_counter())
+        """No tab follows the base now: it moves its own model (called by the 60 Hz loop)."""
+        with self._lock:
+            self.base.update(time.perf_counter())
 
     def claim(self, session: Session) -> None:
         holder = self.holder
@@ -232,8 +231,11 @@ class NetworkRoles:
 
     def before_step(self) -> None:
         base = self.moog_base
-        if base is not None and (base.holder is None or base.holder.network is not base):
-            base.tick()  # nobody follows the virtual base: it moves its own model
+        if base is None:
+            return
+        holder = base.holder
+        if holder is None or holder.network is not base or holder.machine_state != "network":
+            base.tick()  # nobody follows the virtual base now: it moves its own model
 
     def after_step(self, now: float, sessions: list[Session], displayed: list[np.ndarray]) -> None:
         """Send the armed session's displayed pose (None if it is gone) through the output."""

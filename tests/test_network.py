@@ -263,3 +263,21 @@ def test_the_moog_base_follows_one_tab_at_a_time():
         assert base.status()["holder"] == b.id
     finally:
         base.close()
+
+
+def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard():
+    """The holder leaves the network state: the base runs on its own model (its watchdog too)."""
+    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        base.claim(session)
+        session.follow_network(base)
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
+        session.set_machine_state("keyboard")
+        loop.run(0.5)  # no host packets meanwhile: the watchdog must still trip
+        assert base.status()["state"] == "FAULT2"
+    finally:
+        peer.close()
+        base.close()
