@@ -90,7 +90,17 @@ class SafetyGate:
         if pose.shape != (6,) or not np.all(np.isfinite(pose)):
             return "invalid"
         if not self.legal(pose):
-            return "illegal"
+            if not self.legal(pose, margin=0.0):
+                return "illegal"
+            # Legal, but inside the margin band (a slider at its limit, a scaled pose on a leg's
+            # limit): take the nearest point that keeps the margin, not a frozen base.
+            p = self.platform
+            pose = np.clip(pose, p.dof_min + GATE_MARGIN, p.dof_max - GATE_MARGIN)
+            if not self.legal(pose):
+                s = np.linspace(1.0, 0.0, 65)[:, None]
+                candidates = self.target + s * (pose - self.target)  # the target is legal with the margin
+                ok = self.legal(candidates)
+                pose = candidates[int(np.argmax(ok))]
         self.target = pose.copy()
         return None
 

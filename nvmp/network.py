@@ -76,14 +76,17 @@ class MoogBaseService:
             self.base.update(time.perf_counter())
 
     def claim(self, session: Session) -> None:
-        holder = self.holder
-        if holder is not None and holder is not session:
-            raise LookupError(f"the Moog base drives trainee #{holder.id}'s platform")
-        self.holder = session
+        with self._lock:  # two tabs choosing Follow at once: one wins
+            holder = self.holder
+            # A holder that went on to another machine state has let go (Session drops its source).
+            if holder is not None and holder is not session and holder.network is self:
+                raise LookupError(f"the Moog base drives trainee #{holder.id}'s platform")
+            self.holder = session
 
     def release(self, session: Session) -> None:
-        if self.holder is session:
-            self.holder = None
+        with self._lock:
+            if self.holder is session:
+                self.holder = None
 
     def status(self) -> dict:
         with self._lock:
@@ -137,7 +140,14 @@ class FrameInputService:
 
 
 class MoogOutput:
-    """One tab's motion to a real 6DOF2000E through `MoogHost`'s sequence and safety gate."""
+    """One tab's motion to a real 6DOF2000E through `MoogHost`'s sequence and safety gate.
+
+    Commands go out from a thread of its own, never closer together than one period: the gate
+    limits the motion per command, so a burst (the 60 Hz loop catching up after a stall) would
+    multiply the real-time speed. The loop only `offer`s the armed tab's displayed pose and its
+    time; if it stops offering (a failed frame, a closed tab), the gate sees a stale pose and
+    holds, and the base keeps receiving commands (no watchdog fault from a hiccup of ours).
+    """
 
     def __init__(
         self,
@@ -150,11 +160,16 @@ class MoogOutput:
         rate_hz: float = 60.0,
     ) -> None:
         self.host = MoogHost(platform, revision=revision, rate_hz=rate_hz)
+        self.period = 1.0 / rate_hz
         self.sender = UdpSender(host, port)
         self.token = token or secrets.token_urlsafe(12)
         self.session: Session | None = None  # the tab whose motion goes out
         self._lock = threading.Lock()
+        self._offer: tuple[np.ndarray, float] | None = None  # (pose, time) from the loop
         self.bad_replies = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="nvmp-moog-output", daemon=True)
+        self._thread.start()
 
     def authorised(self, token: str) -> bool:
         return hmac.compare_digest(token.encode(), self.token.encode())
@@ -164,9 +179,15 @@ class MoogOutput:
         if not self.authorised(token):
             return "wrong operator token"
         with self._lock:
-            if self.host.armed and self.session is not session:
-                return f"already armed for trainee #{self.session.id}'s platform; stop it first"
+            phase = self.host.phase
+            if phase != "disarmed":
+                if self.session is not None and self.session is not session:
+                    return f"already armed for trainee #{self.session.id}'s platform; stop it first"
+                if phase in ("parking", "fault", "resetting"):
+                    return f"the motion base is {phase}; arm again once it is disarmed (Reset clears faults)"
+                return None  # already armed for this platform
             self.session = session
+            self._offer = None
             self.host.arm()
         return None
 
@@ -189,16 +210,39 @@ class MoogOutput:
                 self.host.park()
                 self.session = None
 
-    def step(self, now: float, desired: np.ndarray | None) -> None:
-        """One frame (the 60 Hz loop): newest reply in, the gated command out."""
+    def offer(self, now: float, desired: np.ndarray | None) -> None:
+        """The loop's newest displayed pose of the armed tab (None: it has none this frame)."""
+        if desired is not None:
+            self._offer = (np.array(desired, dtype=float), now)  # replaced whole: safe across threads
+
+    def _run(self) -> None:
+        last = -np.inf
+        while not self._stop.is_set():
+            # Never closer than one period to the previous command; a late wake-up is not caught up.
+            wait = last + self.period - time.perf_counter()
+            if wait > 0:
+                self._stop.wait(wait)
+                continue
+            now = time.perf_counter()
+            last = now
+            try:
+                self._step(now)
+            except Exception as exc:  # a bug here must not end the commands (the base would fault)
+                self.host.last_event = f"output error: {type(exc).__name__}: {exc}"
+
+    def _step(self, now: float) -> None:
         reply = None
         for data in self.sender.receive():
             try:
                 reply = mi.decode_reply(data)
             except mi.PacketError:
                 self.bad_replies += 1
+        offer = self._offer
+        desired, desired_time = (None, None) if offer is None else offer
         with self._lock:
-            command = self.host.step(now, desired, reply, now)
+            if self.session is None:
+                desired = None
+            command = self.host.step(now, desired, reply, desired_time)
         if command is not None:
             self.sender.send(command)
 
@@ -211,6 +255,8 @@ class MoogOutput:
         return status
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
         self.sender.close()
 
 
@@ -238,11 +284,11 @@ class NetworkRoles:
             base.tick()  # nobody follows the virtual base now: it moves its own model
 
     def after_step(self, now: float, sessions: list[Session], displayed: list[np.ndarray]) -> None:
-        """Send the armed session's displayed pose (None if it is gone) through the output."""
+        """Offer the armed session's displayed pose to the output (its thread sends it)."""
         if self.output is not None:
             armed = self.output.session
             desired = next((d for s, d in zip(sessions, displayed, strict=True) if s is armed), None)
-            self.output.step(now, desired)
+            self.output.offer(now, desired)
 
     def release(self, session: Session) -> None:
         """A tab closed."""

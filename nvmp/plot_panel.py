@@ -143,14 +143,19 @@ class PlotPanel:
         self._layout()
 
     def _toggle_pause(self) -> None:
-        self._frozen = self.session.history.window(float(self.window.value)) if self.pause.value else None
+        self._frozen = self._snapshot() if self.pause.value else None
         self._redraw()
+
+    def _snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """The window, read under the session's lock (this runs on a viser thread, the loop appends)."""
+        with self.session.lock:
+            return self.session.history.window(float(self.window.value))
 
     # ---- data ------------------------------------------------------------------------------------
     def current_window(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._frozen is not None:
-            return self._frozen
-        return self.session.history.window(float(self.window.value))
+        """What the charts show: the paused snapshot, or the live window (viser threads: locked)."""
+        frozen = self._frozen
+        return frozen if frozen is not None else self._snapshot()
 
     def _redraw(self) -> None:
         self._due, self._drawn_frozen = 0.0, False  # at the next refresh
@@ -171,9 +176,10 @@ class PlotPanel:
         self._due = self._due + period if self._due + period > now else now + period
         self._drawn_frozen = self._frozen is not None
         columns = np.array(sorted({c for key in keys for c in self._columns[key]}))
-        if self._frozen is not None:
-            t, rows = self._frozen[0], self._frozen[1][:, columns]
-        else:
+        frozen = self._frozen  # read once: Pause runs on another thread
+        if frozen is not None:
+            t, rows = frozen[0], frozen[1][:, columns]
+        else:  # the loop's own thread, between its appends: no lock needed
             t, rows = self.session.history.window(float(self.window.value), columns)
         if len(t) < 2:
             return

@@ -19,7 +19,7 @@ import numpy as np
 
 from nvmp.demo_motion import demo_pose
 from nvmp.joystick_device import DeviceInfo, DeviceState
-from nvmp.joystick_mapping import JoystickCommand, Mapping
+from nvmp.joystick_mapping import JoystickCommand, Mapping, dof_commands
 from nvmp.kinematics import positions
 from nvmp.limits import leg_bounds
 from nvmp.motion import limit_step
@@ -77,6 +77,14 @@ class Session:
     step_rad: float = DEFAULT_STEP_RAD
     demo_phase: float = 0.0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        # Leaving the network machine state, by whatever input, lets go of the network source
+        # (the virtual base may then follow another tab) and of its held target.
+        if name == "machine_state" and value != "network" and getattr(self, "network", None) is not None:
+            object.__setattr__(self, "network", None)
+            object.__setattr__(self, "network_target", None)
+        object.__setattr__(self, name, value)
 
     def __post_init__(self) -> None:
         # A new trainee's platform starts settled and rises to neutral, as the hardware does.
@@ -256,6 +264,12 @@ class Session:
             if previous is None or previous.axes != state.axes or previous.buttons != state.buttons:
                 if self.machine_state == "joystick":
                     self.last_input = time.perf_counter()
+                    if (
+                        self.speed != 1.0
+                        and self.mode == "normal"
+                        and dof_commands(self.joystick.mapping, state.axes).any()
+                    ):
+                        self.speed = 1.0  # the stick takes over from a neutral glide at full speed
             pressed = []
             for action, button in self.joystick.mapping.buttons.items():
                 down = button < len(state.buttons) and state.buttons[button]
@@ -325,9 +339,8 @@ class Session:
     def _follow(self) -> None:
         """This frame's network target; a source with nothing fresh holds where the platform is."""
         target, phase = self.network.follow(self.pose)
-        if phase is not None and phase != self.mode:
-            self.mode = phase  # the Moog base's own park/rise phases (same names as ours)
-            self.speed = RETURN_SPEED if phase != "normal" else 1.0
+        if phase is not None:
+            self._follow_phase(phase)
         if target is not None:
             self.network_target = np.asarray(target, dtype=float)
         elif self.network_target is None or self._network_fresh:
@@ -335,6 +348,21 @@ class Session:
         self._network_fresh = target is not None
 
     _network_fresh = False
+
+    def _follow_phase(self, phase: str) -> None:
+        """Follow the Moog base's park/rise phase through our own: never a jump.
+
+        Parking goes to neutral with the full pipeline and then settles by pure heave; rising goes
+        by pure heave to neutral. The base sees our pose as its feedback and advances its own
+        phase as we arrive, so both stay in step.
+        """
+        parking = phase in ("to_park", "settling", "parked")
+        if parking and self.mode == "normal":
+            self.mode, self.speed = "to_park", RETURN_SPEED
+        elif parking and self.mode == "rising":
+            self.mode, self.speed = "settling", RETURN_SPEED  # already on the pure-heave stretch
+        elif not parking and self.mode in ("to_park", "settling", "parked"):
+            self._leave_park()
 
     # ---- ride files ------------------------------------------------------------------------
     def load_ride(self, playback: Playback, play: bool = False) -> None:

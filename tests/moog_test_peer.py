@@ -72,6 +72,7 @@ class FakeBase:
         self.state, self.faults = IDLE, 0
         self.feedback = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # settled
         self.commands: list[tuple[int, tuple]] = []
+        self.times: list[float] = []  # arrival time (perf_counter) of each command
         self.inject: tuple[int, int] | None = None  # (fault bits, state) to report from now on
         self._count = 0
         self._lock = threading.Lock()
@@ -89,6 +90,7 @@ class FakeBase:
                 continue
             word, *dofs, _spare = CMD.unpack(data)
             with self._lock:
+                self.times.append(time.perf_counter())
                 self.commands.append((word, tuple(dofs)))
                 self._advance(word, tuple(dofs))
                 reply = REPLY.pack(self.faults, 0, self.state | 0x20, *self.feedback, 0)

@@ -344,6 +344,14 @@ def test_rate_mode_neutral_button_glides_back_and_keeps_the_joystick():
     settle(sim, service, session)
     assert session.machine_state == "joystick"
     np.testing.assert_allclose(session.pose, P.neutral, atol=1e-12)
+    # The stick takes over again at the full velocity limit (the glide's half speed is over).
+    backend.set_axis(stick, 0, 1.0)
+    speeds = []
+    for _ in range(30):
+        run(sim, service, 1 / 60)
+        speeds.append(session.velocity[SURGE])
+    assert session.speed == 1.0
+    assert max(speeds) > 0.9 * P.velocity_max[SURGE]  # the full limit again, not half of it
 
 
 def test_a_device_drives_one_platform_and_is_freed_with_its_tab():

@@ -270,10 +270,10 @@ def test_a_path_that_leaves_the_legs_stops_at_the_boundary():
 def test_gate_margin_keeps_targets_off_the_limits():
     gate = SafetyGate(P, DT)
     edge = P.neutral.copy()
-    edge[ROLL] = P.dof_max[ROLL]
+    edge[ROLL] = P.dof_max[ROLL] + 1e-3  # beyond the software limit: refused
     assert gate.accept(edge) == "illegal"
-    edge[ROLL] -= 2 * GATE_MARGIN
-    assert gate.accept(edge) is None
+    edge[ROLL] = P.dof_max[ROLL]  # on it: taken, one margin inside
+    assert gate.accept(edge) is None and gate.target[ROLL] == P.dof_max[ROLL] - GATE_MARGIN
 
 
 # ---- property: whatever the desired poses, the sent ones are legal and smooth ---------------------------
@@ -325,3 +325,26 @@ def test_the_gate_brakes_at_the_legs_on_wide_legal_targets(segments):
     event("braked" if "braked" in verdicts else "never braked")
     assert "stopped" not in verdicts
     assert_within_limits(poses)
+
+
+def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
+    """A slider at its maximum, or a scaled pose exactly on a leg limit, must not freeze the base."""
+    p = Platform.default()
+    gate = SafetyGate(p, 1 / 60)
+    on_limit = p.neutral.copy()
+    on_limit[0] = p.dof_max[0]
+    assert gate.accept(on_limit) is None
+    assert gate.target[0] == pytest.approx(p.dof_max[0] - GATE_MARGIN) and gate.legal(gate.target)
+    # On a leg limit: the exact scaling's output for an illegal surge lies on the boundary.
+    from nvmp.scaling import scale
+
+    far = p.neutral.copy()
+    far[4] = 0.25
+    boundary = scale(p, far, method="exact").dofs
+    assert p.is_legal(boundary) and not gate.legal(boundary)
+    assert gate.accept(boundary) is None and gate.legal(gate.target)
+    assert gate.target[4] > 0.18
+    # Beyond the legs is still refused: the last target holds.
+    held = gate.target.copy()
+    assert gate.accept(far) == "illegal"
+    np.testing.assert_array_equal(gate.target, held)

@@ -246,6 +246,12 @@ def test_network_frames_drive_any_number_of_tabs_and_a_silent_stream_holds():
         assert frames.status()["udp"]["bad"] >= 3 and not frames.status()["fresh"]
         assert a.pose[ROLL] == pytest.approx(0.1, abs=1e-6)
         assert a.machine_state == "network"
+        # Away to the keyboard and back with no stream: it holds where it is, not at the old frame.
+        a.set_dof(ROLL, -0.1)
+        loop.run(1.5)
+        a.set_machine_state("network")
+        loop.run(1.0)
+        assert a.pose[ROLL] == pytest.approx(-0.1, abs=1e-6) and a.network is None
     finally:
         sender.close()
         frames.close()
@@ -256,13 +262,107 @@ def test_the_moog_base_follows_one_tab_at_a_time():
     a, b = Session(P), Session(P)
     try:
         base.claim(a)
+        a.follow_network(base)
         with pytest.raises(LookupError, match=f"trainee #{a.id}"):
             base.claim(b)
         base.release(a)
         base.claim(b)
         assert base.status()["holder"] == b.id
+        # A holder that goes on to another machine state (a hotkey, Park, the dropdown) lets go.
+        b.follow_network(base)
+        b.press(ROLL, +1)
+        assert b.network is None and b.machine_state == "keyboard"
+        base.claim(a)
+        assert base.status()["holder"] == a.id
     finally:
         base.close()
+
+
+def test_following_an_idle_base_from_a_tilted_pose_parks_through_neutral_never_illegally():
+    base = MoogBaseService(P, port=0)  # POWER_UP -> IDLE: its platform is parked
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        loop.run(2.5)
+        session.set_dof(ROLL, 0.3)
+        session.set_dof(3, 0.09)
+        loop.until(lambda: session.pose[ROLL] > 0.29, 10, "the tilt")
+        base.claim(session)
+        session.follow_network(base)
+        poses = []
+        loop.until(lambda: session.mode == "parked", 20, "parked", lambda: poses.append(session.last.dofs.copy()))
+        assert legal_all_along(poses)  # to neutral through the full pipeline, then pure heave
+        rolled = [x for x in poses if abs(x[ROLL]) > 1e-6]
+        assert all(x[3] >= P.dof_min[3] - 1e-9 for x in rolled)  # no low heave while still rolled
+        v = np.diff(np.array(poses), axis=0) * 60
+        assert np.all(v <= P.velocity_max + 1e-6) and np.all(v >= P.velocity_min - 1e-6)
+    finally:
+        base.close()
+
+
+def test_a_parked_tab_following_an_engaged_base_rises_without_a_jump():
+    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        loop.run(2.5)
+        session.park()
+        loop.until(lambda: session.mode == "parked", 15, "the tab parked")
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 15, "the base engaged on its own model",
+                   lambda: peer.exchange(ENGAGE))  # fmt: skip
+        base.claim(session)
+        session.follow_network(base)
+        heave = []
+        loop.run(4.0, lambda: (peer.exchange(NEW_POSITION), heave.append(session.last.dofs[3])))
+        assert np.max(np.abs(np.diff(heave))) * 60 <= P.velocity_max[3] + 1e-6
+        assert heave[-1] == pytest.approx(P.neutral[3], abs=1e-6)
+    finally:
+        peer.close()
+        base.close()
+
+
+def test_arming_while_the_base_still_parks_after_a_closed_tab_says_why():
+    fake = FakeBase(engage_packets=5, park_packets=200)  # a slow park
+    output = MoogOutput(P, *fake.address, token="t")
+    a, b = Session(P), Session(P)
+    loop = Loop(NetworkRoles(output=output), a, b)
+    try:
+        loop.run(2.5)
+        assert output.arm(a, "t") is None
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+        output.forget(a)  # a's tab closed: parking, no session
+        problem = output.arm(b, "t")
+        assert problem is not None and "parking" in problem
+    finally:
+        output.close()
+        fake.close()
+
+
+def test_the_output_never_sends_two_commands_closer_than_a_period():
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    output = MoogOutput(P, *fake.address, token="t")
+    source = Session(P)
+    roles = NetworkRoles(output=output)
+    loop = Loop(roles, source)
+    try:
+        loop.run(2.5)
+        output.arm(source, "t")
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+        # The loop catching up after a stall: a burst of frames in a few milliseconds.
+        for _ in range(5):
+            for _ in range(12):
+                result = loop.sim.step()
+                roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
+            loop.run(0.3)
+        gaps = np.diff(np.array(fake.times)[-80:])
+        # Sent one period apart; the receiving thread adds a millisecond or two of jitter, while a
+        # burst would arrive a fraction of a millisecond apart.
+        assert gaps.min() >= 0.75 / 60, gaps.min()
+        assert np.mean(gaps) >= 0.99 / 60
+    finally:
+        output.close()
+        fake.close()
 
 
 def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard():
