@@ -10,6 +10,7 @@ from __future__ import annotations
 import socket
 import struct
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -65,6 +66,23 @@ class Loop:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+@pytest.fixture
+def engaged():
+    """A virtual base followed by one platform, engaged by the independent peer host."""
+    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    peer = PeerHost(base.endpoint.address)
+    session = Session(P)
+    loop = Loop(NetworkRoles(moog_base=base), session)
+    try:
+        base.claim(session)
+        session.follow_network(base)
+        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
+        yield SimpleNamespace(base=base, peer=peer, session=session, loop=loop)
+    finally:
+        peer.close()
+        base.close()
+
+
 def legal_all_along(poses) -> bool:
     return all(P.is_legal(p) for p in poses)
 
@@ -111,36 +129,19 @@ def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform()
         base.close()
 
 
-def test_a_stream_that_stops_trips_the_watchdog_and_the_platform_parks():
-    base = MoogBaseService(P, port=0, engage_delay=0.2)
-    peer = PeerHost(base.endpoint.address)
-    session = Session(P)
-    loop = Loop(NetworkRoles(moog_base=base), session)
-    try:
-        base.claim(session)
-        session.follow_network(base)
-        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
-        loop.run(0.5)  # the host went silent for 0.5 s (watchdog 0.1 s)
-        status = base.status()
-        assert status["state"] == "FAULT2" and "WATCHDOG" in status["faults"]
-        loop.until(lambda: session.mode == "parked", 15, "the platform to park")
-        reply = peer.exchange(NEW_POSITION)  # a host coming back sees the fault
-        assert reply["state"] == FAULT2 and reply["faults"] & WATCHDOG
-    finally:
-        peer.close()
-        base.close()
+def test_a_stream_that_stops_trips_the_watchdog_and_the_platform_parks(engaged):
+    engaged.loop.run(0.5)  # the host went silent for 0.5 s (watchdog 0.1 s)
+    status = engaged.base.status()
+    assert status["state"] == "FAULT2" and "WATCHDOG" in status["faults"]
+    engaged.loop.until(lambda: engaged.session.mode == "parked", 15, "the platform to park")
+    reply = engaged.peer.exchange(NEW_POSITION)  # a host coming back sees the fault
+    assert reply["state"] == FAULT2 and reply["faults"] & WATCHDOG
 
 
-def test_bad_packets_are_counted_and_never_move_the_platform_out_of_its_limits():
-    base = MoogBaseService(P, port=0, engage_delay=0.2)
-    peer = PeerHost(base.endpoint.address)
-    session = Session(P)
-    loop = Loop(NetworkRoles(moog_base=base), session)
+def test_bad_packets_are_counted_and_never_move_the_platform_out_of_its_limits(engaged):
+    base, peer, session, loop = engaged.base, engaged.peer, engaged.session, engaged.loop
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        base.claim(session)
-        session.follow_network(base)
-        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
         nan = struct.pack(">I6fI", NEW_POSITION, float("nan"), 0, -0.2286, 0, 0, 0, 0)
         unknown = struct.pack(">I6fI", 999, *NEUTRAL_E11, 0)
         poses = []
@@ -167,8 +168,6 @@ def test_bad_packets_are_counted_and_never_move_the_platform_out_of_its_limits()
         assert session.pose[ROLL] == pytest.approx(0.1, abs=1e-6)  # the valid stream still drives it
     finally:
         flood.close()
-        peer.close()
-        base.close()
 
 
 def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
@@ -365,19 +364,8 @@ def test_the_output_never_sends_two_commands_closer_than_a_period():
         fake.close()
 
 
-def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard():
+def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard(engaged):
     """The holder leaves the network state: the base runs on its own model (its watchdog too)."""
-    base = MoogBaseService(P, port=0, engage_delay=0.2)
-    peer = PeerHost(base.endpoint.address)
-    session = Session(P)
-    loop = Loop(NetworkRoles(moog_base=base), session)
-    try:
-        base.claim(session)
-        session.follow_network(base)
-        loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 10, "ENGAGED")
-        session.set_machine_state("keyboard")
-        loop.run(0.5)  # no host packets meanwhile: the watchdog must still trip
-        assert base.status()["state"] == "FAULT2"
-    finally:
-        peer.close()
-        base.close()
+    engaged.session.set_machine_state("keyboard")
+    engaged.loop.run(0.5)  # no host packets meanwhile: the watchdog must still trip
+    assert engaged.base.status()["state"] == "FAULT2"
