@@ -387,6 +387,7 @@ def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> Non
     """Leg forces along a ride (what `nvmp analyze` adds) and per 60 Hz tick for 30 tabs."""
     from nvmp.analysis import analyze
     from nvmp.dynamics import frame_dynamics, sampled_rates, solve_dynamics
+    from nvmp.kinematics import positions
 
     log(f"dynamics: {frames:,} frames and the live loop's 30 platforms ...")
     ride = synthetic_ride(p, frames)
@@ -406,7 +407,8 @@ def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> Non
     x = p.neutral + rng.uniform(-0.05, 0.05, (30, 6))
     v, a = rng.uniform(-0.3, 0.3, (30, 6)), rng.uniform(-3, 3, (30, 6))
     ik = p.inverse(x)
-    t_fast = median_us(lambda: frame_dynamics(p, ik, x, v, a), 2_000)
+    origins = positions(p, x)
+    t_fast = median_us(lambda: frame_dynamics(p, ik, origins, x, v, a), 2_000)
     t_general = median_us(lambda: solve_dynamics(p, x, v, a), 500)
     rows.append(
         Row("dynamics of one tick, 30 platforms (live loop path)", t_fast, "us", t_general,

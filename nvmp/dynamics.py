@@ -583,15 +583,21 @@ def _neutral_det(platform: Platform) -> float:
 
 
 def frame_dynamics(
-    platform: Platform, ik: object, dofs: np.ndarray, dof_rates: np.ndarray, dof_accels: np.ndarray
+    platform: Platform,
+    ik: object,
+    origins: np.ndarray,
+    dofs: np.ndarray,
+    dof_rates: np.ndarray,
+    dof_accels: np.ndarray,
 ) -> FrameDynamics:
-    """`solve_dynamics` for the (N, 6) poses of one frame, reusing their `kinematics.inverse` result.
+    """`solve_dynamics` for the (N, 6) poses of one frame, reusing their `kinematics.inverse` and
+    `kinematics.positions` (the platform frame origins, (N, 3)) results.
 
     The same model and conventions, written with row-major (N, ...) arrays and ~30 numpy calls
     whatever N: the general path costs ~1 ms per call in numpy overhead, too much for a 60 Hz
     tick that has ~3 ms for 30 platforms. Tests check both paths give the same numbers.
     """
-    from nvmp.kinematics import _angular, positions
+    from nvmp.kinematics import _angular
 
     dyn = platform.dynamics
     body = dyn.body
@@ -610,7 +616,7 @@ def frame_dynamics(
     inertia = q @ body.inertia @ q.transpose(0, 2, 1)
     i_w = np.einsum("nij,nj->ni", inertia, w)
     moment = _cross_rows(rho, force) + np.einsum("nij,nj->ni", inertia, alpha) + _cross_rows(w, i_w)
-    arms = ik.platform_joints - positions(platform, dofs)[:, None, :]
+    arms = ik.platform_joints - origins[:, None, :]
     u = ik.directions
     # Moments divided by the characteristic length, as in `_force_matrix`: unit-consistent rows,
     # so the singularity test compares like with like.

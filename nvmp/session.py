@@ -27,7 +27,7 @@ from nvmp.platform import Platform
 from nvmp.playback import Playback
 from nvmp.scaling import scale
 from nvmp.scene_pose import ScenePose, scene_pose
-from nvmp.telemetry import History, MotionState, frame_telemetry
+from nvmp.telemetry import DOFS, NO_ROW, History, frame_telemetry
 
 # Machine states of the paper (keyboard, joystick, ride file) plus network and the built-in demo.
 MACHINE_STATES: tuple[str, ...] = ("keyboard", "demo", "joystick", "ride file", "network")
@@ -105,13 +105,13 @@ class Session:
         self.joystick_device: DeviceInfo | None = None
         self.joystick_state: DeviceState | None = None
         self.joystick_lost: tuple[float, np.ndarray] | None = None  # (sim time, pose) at unplug
-        # The charts' data: the last 60 s of telemetry rows, and what the next frame's backward
-        # differences need (displayed pose, its rate, leg lengths, their rate; NaN: none yet).
         # Network machine state: the source followed (nvmp/network.py) and its latest target.
         self.network = None  # an object with follow(pose) -> (target | None, phase | None) and label
         self.network_target: np.ndarray | None = None
+        # The charts' data: the last 60 s of telemetry rows; the displayed pose's DOF rates (the
+        # next frame's backward differences take the rest from this frame's row, `last.telemetry`).
         self.history = History()
-        self.motion = np.full((4, 6), np.nan)
+        self.dof_rates = np.zeros(6)
 
     # ---- park and neutral ------------------------------------------------------------------
     # The settled (park) pose lies below the heave software range (heave 0 vs 0.0506 m), so the
@@ -536,14 +536,12 @@ class Simulation:
         lo, hi = leg_bounds(p)
         out_of_range = (input_lengths < lo) | (input_lengths > hi)
         violated = out_of_range.any(axis=1).tolist()
-        previous = np.array([s.last.dofs if s.last is not None else np.full(6, np.nan) for s in sessions])
-        moved = (previous != shown).any(axis=1).tolist()
-        transforms = scene_pose(ik, shown, positions(p, shown))
-        motion = np.array([s.motion for s in sessions])
-        rows, state, force_over = frame_telemetry(
-            p, commanded, shown, ik, MotionState(*motion.transpose(1, 0, 2)), self.dt
-        )
-        motion = np.stack([state.dofs, state.dof_rates, state.lengths, state.leg_rates], axis=1)
+        previous = np.array([s.last.telemetry if s.last is not None else NO_ROW for s in sessions])
+        moved = (previous[:, DOFS] != shown).any(axis=1).tolist()
+        origins = positions(p, shown)
+        transforms = scene_pose(ik, shown, origins)
+        dof_rates = np.array([s.dof_rates for s in sessions])
+        rows, dof_rates, force_over = frame_telemetry(p, commanded, shown, ik, origins, previous, dof_rates, self.dt)
         force_over = force_over.tolist()
         reports = []
         for i, s in enumerate(sessions):
@@ -566,7 +564,7 @@ class Simulation:
             with s.lock:
                 s.pose, s.velocity = new_pose[i], new_velocity[i]
                 s.last = report
-                s.motion = motion[i]
+                s.dof_rates = dof_rates[i]
                 s.history.append(s.sim_time, rows[i])
                 s.advance()
                 if s.recorder is not None:

@@ -12,8 +12,6 @@ platform at 60 Hz).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES
@@ -57,14 +55,8 @@ def column_names(platform: Platform) -> list[str]:
     return names
 
 
-@dataclass
-class MotionState:
-    """What the backward differences need from the previous frames of N platforms."""
-
-    dofs: np.ndarray  # (N, 6)
-    dof_rates: np.ndarray
-    lengths: np.ndarray
-    leg_rates: np.ndarray
+NO_ROW = np.full(WIDTH, np.nan)  # "no previous frame": its differences count as zero rates
+DOFS = GROUPS["dofs"][0]  # the displayed pose's columns
 
 
 def frame_telemetry(
@@ -72,23 +64,25 @@ def frame_telemetry(
     commanded: np.ndarray,
     dofs: np.ndarray,
     ik: InverseKinematics,
-    previous: MotionState | None,
+    origins: np.ndarray,
+    previous: np.ndarray,
+    previous_dof_rates: np.ndarray,
     dt: float,
-) -> tuple[np.ndarray, MotionState, np.ndarray]:
-    """Telemetry rows (N, WIDTH) for N platforms, the state for the next frame, and (N,) force-limit flags.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Telemetry rows (N, WIDTH) for N platforms, their DOF rates (N, 6) and (N,) force-limit flags.
 
-    `ik` is `kinematics.inverse` of the (N, 6) displayed poses `dofs` (the loop has it already).
-    `previous` rows that are NaN (a platform's first frame) give zero rates.
+    `ik` and `origins` are `kinematics.inverse` and `kinematics.positions` of the (N, 6) displayed
+    poses `dofs` (the loop has both already). `previous` is each platform's previous row (NO_ROW
+    for its first frame): its pose, leg lengths and leg rates are what the backward differences
+    need, so only the DOF rates (not in a row: it holds angular velocity) are carried separately.
     """
     lengths = ik.lengths
-    if previous is None:
-        previous = MotionState(dofs, np.zeros_like(dofs), lengths, np.zeros_like(lengths))
     rate = 1.0 / dt
-    dof_rates = np.nan_to_num((dofs - previous.dofs) * rate)
-    dof_accels = np.nan_to_num((dof_rates - previous.dof_rates) * rate)
-    leg_rates = np.nan_to_num((lengths - previous.lengths) * rate)
-    leg_accels = np.nan_to_num((leg_rates - previous.leg_rates) * rate)
-    d = frame_dynamics(platform, ik, dofs, dof_rates, dof_accels)
+    dof_rates = np.nan_to_num((dofs - previous[:, DOFS]) * rate)
+    dof_accels = np.nan_to_num((dof_rates - previous_dof_rates) * rate)
+    leg_rates = np.nan_to_num((lengths - previous[:, GROUPS["leg_length"][0]]) * rate)
+    leg_accels = np.nan_to_num((leg_rates - previous[:, GROUPS["leg_velocity"][0]]) * rate)
+    d = frame_dynamics(platform, ik, origins, dofs, dof_rates, dof_accels)
     rows = np.concatenate(
         [
             commanded,
@@ -105,7 +99,7 @@ def frame_telemetry(
         ],
         axis=1,
     )
-    return rows, MotionState(dofs, dof_rates, lengths, leg_rates), d.over_limit
+    return rows, dof_rates, d.over_limit
 
 
 class History:

@@ -332,7 +332,7 @@ def test_the_live_loops_frame_dynamics_equals_the_general_path(arrays):
     p = Platform.default()
     x, v, a = (np.array(values).reshape(-1, 6) for values in arrays)
     x = x * [1, 1, 1, 0.4, 0.6, 0.6] + p.neutral  # near neutral: mostly legal, some beyond the legs
-    fast = frame_dynamics(p, p.inverse(x), x, v, a)
+    fast = frame_dynamics(p, p.inverse(x), kin.positions(p, x), x, v, a)
     legs, head = solve_dynamics(p, x, v, a)
     motion = platform_motion(p, x, v, a)
     np.testing.assert_allclose(fast.forces, legs.forces, rtol=1e-9, atol=1e-6)

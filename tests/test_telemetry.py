@@ -10,10 +10,11 @@ from hypothesis import strategies as st
 from nvmp.charts import chart_arrays, chart_specs, render_png
 from nvmp.dofs import HEAVE, ROLL
 from nvmp.dynamics import leg_forces
+from nvmp.kinematics import positions
 from nvmp.limits import envelope_leg_rates
 from nvmp.platform import Platform
 from nvmp.session import Session, Simulation
-from nvmp.telemetry import GROUPS, WIDTH, History, MotionState, column_names, decimate, frame_telemetry
+from nvmp.telemetry import GROUPS, NO_ROW, WIDTH, History, column_names, decimate, frame_telemetry
 
 P = Platform.default()
 DT = 1 / 60
@@ -23,9 +24,16 @@ def cols(group):
     return GROUPS[group][0]
 
 
+def telemetry(x, previous=None, dof_rates=None):
+    """One frame of the (N, 6) displayed poses x after `previous` rows (None: the first frame)."""
+    previous = np.tile(NO_ROW, (len(x), 1)) if previous is None else previous
+    dof_rates = np.zeros_like(x) if dof_rates is None else dof_rates
+    return frame_telemetry(P, x, x, P.inverse(x), positions(P, x), previous, dof_rates, DT)
+
+
 def test_rows_at_rest_carry_the_static_load_and_one_g():
     x = P.neutral[None]
-    rows, state, over = frame_telemetry(P, x, x, P.inverse(x), None, DT)
+    rows, _, over = telemetry(x)
     assert rows.shape == (1, WIDTH)
     np.testing.assert_allclose(rows[0, cols("leg_force")], leg_forces(P, P.neutral).forces, rtol=1e-12)
     np.testing.assert_allclose(rows[0, cols("head_specific_force")], [0, 0, 1], atol=1e-12)
@@ -37,10 +45,9 @@ def test_constant_heave_velocity_gives_leg_and_platform_velocity_and_no_accelera
     t = np.arange(5) * DT
     poses = np.tile(P.neutral, (5, 1))
     poses[:, HEAVE] += v * t
-    state = None
+    rows = rates = None
     for i in range(5):
-        x = poses[i : i + 1]
-        rows, state, _ = frame_telemetry(P, x, x, P.inverse(x), state, DT)
+        rows, rates, _ = telemetry(poses[i : i + 1], rows, rates)
     assert rows[0, cols("linear_velocity")] == pytest.approx([0, 0, v], abs=1e-9)
     assert rows[0, cols("linear_acceleration")] == pytest.approx([0, 0, 0], abs=1e-6)
     expected = (P.leg_lengths(poses[4]) - P.leg_lengths(poses[3])) / DT
@@ -51,8 +58,7 @@ def test_constant_heave_velocity_gives_leg_and_platform_velocity_and_no_accelera
 
 def test_first_frame_of_a_platform_has_zero_rates():
     x = P.neutral[None] + 0.01
-    nan = np.full((1, 6), np.nan)
-    rows, _, _ = frame_telemetry(P, x, x, P.inverse(x), MotionState(nan, nan, nan, nan), DT)
+    rows, _, _ = telemetry(x)
     assert not rows[0, cols("leg_velocity")].any() and not rows[0, cols("linear_acceleration")].any()
 
 
