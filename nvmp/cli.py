@@ -223,6 +223,8 @@ def cmd_meshes(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from nvmp.ride_commands import add_analyze_parser, add_convert_parser, positive_float
+
     parser = argparse.ArgumentParser(
         prog="nvmp",
         description="NVMP: a virtual 6-DOF motion platform (Moog 6DOF2000E by default).",
@@ -308,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--engage-delay",
-        type=float,
+        type=positive_float,
         default=11.0,
         metavar="S",
         help="the virtual base's engage time (default 11 s, as the hardware)",
@@ -347,8 +349,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="output folder (default meshes/<platform name>)")
     p.set_defaults(func=cmd_meshes)
-
-    from nvmp.ride_commands import add_analyze_parser, add_convert_parser
 
     add_convert_parser(sub, common)
     add_analyze_parser(sub, common)

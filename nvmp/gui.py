@@ -20,6 +20,7 @@ import viser
 from viser import _messages
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.gui_events import user_only
 from nvmp.joystick import JoystickService
 from nvmp.joystick_panel import JoystickPanel
 from nvmp.network_panel import NetworkPanel
@@ -200,9 +201,7 @@ class TraineePanel:
     # ---- callbacks -----------------------------------------------------------------------
     @staticmethod
     def _from_user(event: viser.GuiEvent, action: Callable[[], None]) -> None:
-        # Programmatic value changes (our own syncing) call callbacks with client None: ignore them.
-        if event.client is not None:
-            action()
+        user_only(action)(event)  # our own syncing calls callbacks with client None: ignored
 
     def _command(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
         self._from_user(event, action)

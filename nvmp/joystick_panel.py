@@ -13,6 +13,7 @@ from dataclasses import replace
 import viser
 
 from nvmp.dofs import DOF_NAMES
+from nvmp.gui_events import user_only
 from nvmp.joystick import JoystickService
 from nvmp.joystick_device import DeviceInfo, DeviceState
 from nvmp.joystick_mapping import BUTTON_ACTIONS, MODES, PRESETS, Mapping
@@ -71,11 +72,7 @@ class JoystickPanel:
 
     # ---- plumbing -----------------------------------------------------------------------------
     def _user(self, action: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
-        def callback(event: viser.GuiEvent) -> None:
-            if event.client is not None and not self._syncing:
-                action()
-
-        return callback
+        return user_only(action, lambda: self._syncing)
 
     def _availability(self) -> str:
         if self.service is None:

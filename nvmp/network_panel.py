@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import viser
 
+from nvmp.gui_events import user_only
 from nvmp.network import FrameInputService, MoogBaseService, MoogOutput
 from nvmp.session import Session
 
@@ -38,11 +39,7 @@ class NetworkPanel:
                 gui.add_button("Reset base faults").on_click(self._user(self._reset))
 
     def _user(self, action: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
-        def callback(event: viser.GuiEvent) -> None:
-            if event.client is not None and not self._syncing:
-                action()
-
-        return callback
+        return user_only(action, lambda: self._syncing)
 
     def _select(self) -> None:
         label = self.follow.value

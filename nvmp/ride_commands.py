@@ -104,7 +104,7 @@ def add_layout_options(p: argparse.ArgumentParser, prefix: str = "", what: str =
     layout.add_argument(f"--{prefix}channel-order", choices=("moog", "paper"), help="order of the six channels (moog)")
     layout.add_argument(f"--{prefix}header", choices=("none", "nvmp"), help="header before the frames (none)")
     layout.add_argument(
-        f"--{prefix}rate", type=_positive_float, metavar="HZ", help="frame rate of headerless files (60)"
+        f"--{prefix}rate", type=positive_float, metavar="HZ", help="frame rate of headerless files (60)"
     )
 
 
@@ -178,7 +178,7 @@ def _mlimit(text: str) -> float:
     return value
 
 
-def _positive_float(text: str) -> float:
+def positive_float(text: str) -> float:
     value = _number(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
