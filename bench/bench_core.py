@@ -414,6 +414,31 @@ def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> Non
         Row("dynamics of one tick, 30 platforms (live loop path)", t_fast, "us", t_general,
             "general solve_dynamics, same poses", False, key="dyn_tick_us")
     )  # fmt: skip
+    # What one chart update costs the tick (plot_panel.refresh without viser): the 20 s window
+    # of the columns the DOFs chart draws, decimated to 120 samples, as uPlot arrays.
+    from nvmp.charts import chart_arrays, chart_specs
+    from nvmp.telemetry import WIDTH, History, decimate
+
+    history = History()
+    for i, row in enumerate(rng.normal(size=(3600, WIDTH))):
+        history.append(i / RATE_HZ, row)
+    spec = chart_specs(p)["dofs"]
+    columns = np.array(sorted({s.column for s in spec.series}))
+
+    def chart_update(cols: np.ndarray | None) -> tuple:
+        t, rows = history.window(20.0, cols)
+        t, small = decimate(t, rows, 120)
+        full = np.zeros((len(t), WIDTH))
+        full[:, cols if cols is not None else slice(None)] = small
+        return chart_arrays(spec, t, full)
+
+    t_chart = median_us(lambda: chart_update(columns), 1_000)
+    t_whole = median_us(lambda: chart_update(None), 1_000)
+    rows.append(
+        Row("one chart update (DOFs, 20 s window)", t_chart, "us", t_whole, "window of every column", False,
+            key="chart_us")
+    )  # fmt: skip
+
     from nvmp.ride import Ride, decode_binary, encode_binary
 
     data = encode_binary(Ride(ride), p)

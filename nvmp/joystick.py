@@ -2,8 +2,8 @@
 
 SDL must be touched from one thread only (viser-notes), so the backend is created, polled and
 closed on this service's own thread, at 60 Hz (an input is at most ~17 ms old when a frame uses
-it; 120 Hz cost ~4 % of a core under the 30-tab load for no visible gain). Each device drives
-at most one platform (the session that selected it); a device unplugged makes that platform
+it; at 120 Hz it took ~4 % of the server's py-spy samples under the 30-tab load, for no visible
+gain). Each device drives at most one platform (the session that selected it); a device unplugged makes that platform
 hold and then return to neutral (`Session.joystick_unplugged`), a device plugged in appears in
 every tab's list.
 
