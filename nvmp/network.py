@@ -24,6 +24,7 @@ import hmac
 import secrets
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -167,6 +168,9 @@ class MoogOutput:
         self._lock = threading.Lock()
         self._offer: tuple[np.ndarray, float] | None = None  # (pose, time) from the loop
         self.bad_replies = 0
+        # When each of the last commands left (perf_counter): the spacing the base really got,
+        # which a receiver's clock can only see through its own scheduling jitter.
+        self.sent_times: deque[float] = deque(maxlen=600)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nvmp-moog-output", daemon=True)
         self._thread.start()
@@ -226,11 +230,14 @@ class MoogOutput:
             now = time.perf_counter()
             last = now
             try:
-                self._step(now)
+                # Spaced from when the previous command really left, not from when it was decided:
+                # a thread preempted between the two must not send the next one early.
+                last = self._step(now) or now
             except Exception as exc:  # a bug here must not end the commands (the base would fault)
                 self.host.last_event = f"output error: {type(exc).__name__}: {exc}"
 
-    def _step(self, now: float) -> None:
+    def _step(self, now: float) -> float | None:
+        """One command to the base, if the host sequence has one. Returns when it left."""
         reply = None
         for data in self.sender.receive():
             try:
@@ -243,8 +250,12 @@ class MoogOutput:
             if self.session is None:
                 desired = None
             command = self.host.step(now, desired, reply, desired_time)
-        if command is not None:
-            self.sender.send(command)
+        if command is None:
+            return None
+        self.sender.send(command)
+        sent = time.perf_counter()
+        self.sent_times.append(sent)
+        return sent
 
     def status(self) -> dict:
         with self._lock:

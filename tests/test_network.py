@@ -354,11 +354,14 @@ def test_the_output_never_sends_two_commands_closer_than_a_period():
                 result = loop.sim.step()
                 roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
             loop.run(0.3)
-        gaps = np.diff(np.array(fake.times)[-80:])
-        # Sent one period apart; the receiving thread adds a millisecond or two of jitter, while a
-        # burst would arrive a fraction of a millisecond apart.
-        assert gaps.min() >= 0.75 / 60, gaps.min()
-        assert np.mean(gaps) >= 0.99 / 60
+        # On the sender's clock: never two commands closer than one period.
+        sent = np.diff(np.array(output.sent_times)[-80:])
+        assert sent.min() >= 1 / 60, sent.min()
+        # On the receiver's clock its own scheduling adds jitter (one datagram read late, the next
+        # on time), but over the bursts the rate stays one per period: a burst of 12 per stall
+        # would add ~55 commands to these 80.
+        received = np.array(fake.times)[-81:]
+        assert (received[-1] - received[0]) / 80 >= 0.97 / 60
     finally:
         output.close()
         fake.close()
