@@ -373,7 +373,9 @@ class App:
         for i in [*range(first, n), *range(first)]:
             session, report = result.sessions[i], result.reports[i]
             view = views.get(session.id)
-            if view is None:
+            if view is None or view.buffer.done:
+                # done: the tab closed and viser has not yet called our disconnect; anything
+                # queued now would never be delivered (and viser warns about it).
                 continue
             sender.begin(view.buffer)
             try:
