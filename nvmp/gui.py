@@ -29,10 +29,9 @@ from nvmp.plot_panel import ChartBudget, PlotPanel
 from nvmp.recorder import Recorder
 from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
-from nvmp.session import SCALING_METHODS, FrameReport, Session
+from nvmp.session import MACHINE_STATES, SCALING_METHODS, FrameReport, Session
 from nvmp.telemetry import GROUPS
 
-MACHINE_CHOICES = ("keyboard", "demo", "joystick", "ride file", "network")
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
 PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
@@ -122,7 +121,7 @@ class TraineePanel:
             gui.add_button("Park").on_click(lambda e: self._command(e, session.park))
             gui.add_button("Camera home").on_click(lambda e: self.camera_home())
             gui.add_button("Help").on_click(lambda e: self.show_help())
-            self.machine = gui.add_dropdown("Machine state", MACHINE_CHOICES, initial_value=session.machine_state)
+            self.machine = gui.add_dropdown("Machine state", MACHINE_STATES, initial_value=session.machine_state)
             self.machine.on_update(lambda e: self._from_user(e, lambda: session.set_machine_state(self.machine.value)))
 
         with gui.add_folder("Inputs"):

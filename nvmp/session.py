@@ -69,7 +69,6 @@ class Session:
 
     platform: Platform
     id: int = field(default_factory=lambda: next(_ids))
-    machine_state: str = "keyboard"
     scaling: bool = True
     method: str = "heuristic"
     color_coding: bool = True
@@ -78,15 +77,22 @@ class Session:
     demo_phase: float = 0.0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
-    def __setattr__(self, name: str, value: object) -> None:
+    @property
+    def machine_state(self) -> str:
+        """The input that drives the platform: one of MACHINE_STATES."""
+        return self._machine_state
+
+    @machine_state.setter
+    def machine_state(self, state: str) -> None:
         # Leaving the network machine state, by whatever input, lets go of the network source
         # (the virtual base may then follow another tab) and of its held target.
-        if name == "machine_state" and value != "network" and getattr(self, "network", None) is not None:
-            object.__setattr__(self, "network", None)
-            object.__setattr__(self, "network_target", None)
-        object.__setattr__(self, name, value)
+        if state != "network":
+            self.network = None
+            self.network_target = None
+        self._machine_state = state
 
     def __post_init__(self) -> None:
+        self._machine_state = "keyboard"
         # A new trainee's platform starts settled and rises to neutral, as the hardware does.
         self.pose = self.platform.park.copy()
         self.velocity = np.zeros(6)
