@@ -21,9 +21,12 @@ sent only when they change.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import viser
 from viser import _messages
+from viser._scene_api import _encode_image_binary
 
 from nvmp.meshes import floor_height, leg_dimensions, unit_cylinder
 from nvmp.platform import Platform
@@ -38,8 +41,12 @@ OPTIONAL_PARTS = ("cabin", "computer", "axes", "labels", "grid")
 IDENTITY_WXYZ = np.array([[1.0, 0.0, 0.0, 0.0]])
 
 
-def _solid(rgb: tuple[int, int, int]) -> np.ndarray:
-    return np.full((4, 4, 3), rgb, dtype=np.uint8)
+@functools.cache
+def _solid_png(rgb: tuple[int, int, int]) -> bytes:
+    """A tiny solid image as PNG, encoded once per colour: the demo ride flips the danger
+    background of every tab now and then, and encoding it each time was ~2 % of the server's
+    samples at 30 tabs."""
+    return _encode_image_binary(np.full((4, 4, 3), rgb, dtype=np.uint8), "png")[1]
 
 
 def hex_to_rgb(color: str) -> tuple[int, int, int]:
@@ -126,7 +133,10 @@ class PlatformScene:
     def set_background(self, danger: bool) -> None:
         if danger != self._danger:
             self._danger = danger
-            self._scene.set_background_image(_solid(BACKGROUND_DANGER if danger else BACKGROUND_BLUE), format="png")
+            # The message set_background_image(image, format="png") would queue, minus the encoding.
+            png = _solid_png(BACKGROUND_DANGER if danger else BACKGROUND_BLUE)
+            message = _messages.BackgroundImageMessage(format="png", rgb_data=png, depth_data=None)
+            self._scene._websock_interface.queue_message(message)
 
     def update(
         self,
