@@ -68,8 +68,11 @@ class Loop:
 
 @pytest.fixture
 def engaged():
-    """A virtual base followed by one platform, engaged by the independent peer host."""
-    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    """A virtual base followed by one platform, engaged by the independent peer host.
+
+    Its watchdog is 0.3 s rather than the hardware's 0.1 s, so that a stall of the test process
+    on a loaded machine is not taken for a host that went silent."""
+    base = MoogBaseService(P, port=0, engage_delay=0.2, watchdog_s=0.3)
     peer = PeerHost(base.endpoint.address)
     session = Session(P)
     loop = Loop(NetworkRoles(moog_base=base), session)
@@ -88,7 +91,7 @@ def legal_all_along(poses) -> bool:
 
 
 def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform():
-    base = MoogBaseService(P, port=0, engage_delay=0.3)
+    base = MoogBaseService(P, port=0, engage_delay=0.3, watchdog_s=0.5)
     peer = PeerHost(base.endpoint.address)
     session = Session(P)
     loop = Loop(NetworkRoles(moog_base=base), session)
@@ -130,7 +133,7 @@ def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform()
 
 
 def test_a_stream_that_stops_trips_the_watchdog_and_the_platform_parks(engaged):
-    engaged.loop.run(0.5)  # the host went silent for 0.5 s (watchdog 0.1 s)
+    engaged.loop.run(1.0)  # the host went silent for 1 s (watchdog 0.3 s)
     status = engaged.base.status()
     assert status["state"] == "FAULT2" and "WATCHDOG" in status["faults"]
     engaged.loop.until(lambda: engaged.session.mode == "parked", 15, "the platform to park")
@@ -171,7 +174,7 @@ def test_bad_packets_are_counted_and_never_move_the_platform_out_of_its_limits(e
 
 
 def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
-    base = MoogBaseService(P, port=0, engage_delay=0.3)
+    base = MoogBaseService(P, port=0, engage_delay=0.3, watchdog_s=0.5)
     output = MoogOutput(P, *base.endpoint.address, token="s3cret")
     source, follower = Session(P), Session(P)
     loop = Loop(NetworkRoles(moog_base=base, output=output), source, follower)
@@ -300,7 +303,7 @@ def test_following_an_idle_base_from_a_tilted_pose_parks_through_neutral_never_i
 
 
 def test_a_parked_tab_following_an_engaged_base_rises_without_a_jump():
-    base = MoogBaseService(P, port=0, engage_delay=0.2)
+    base = MoogBaseService(P, port=0, engage_delay=0.2, watchdog_s=0.5)
     peer = PeerHost(base.endpoint.address)
     session = Session(P)
     loop = Loop(NetworkRoles(moog_base=base), session)
@@ -370,5 +373,5 @@ def test_the_output_never_sends_two_commands_closer_than_a_period():
 def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard(engaged):
     """The holder leaves the network state: the base runs on its own model (its watchdog too)."""
     engaged.session.set_machine_state("keyboard")
-    engaged.loop.run(0.5)  # no host packets meanwhile: the watchdog must still trip
+    engaged.loop.run(1.0)  # no host packets meanwhile: the watchdog must still trip
     assert engaged.base.status()["state"] == "FAULT2"
