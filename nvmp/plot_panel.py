@@ -4,7 +4,7 @@ The 60 Hz loop keeps every frame's telemetry in the session's `History`; this pa
 chosen window of it into uPlot charts at CHART_HZ (corner) or LARGE_HZ (large view, every chart),
 decimated to at most MAX_POINTS samples that keep every peak (`telemetry.decimate`). A uPlot
 update re-sends its whole window as float64, so decimation is what keeps 30 tabs of charts
-affordable (measured in bench/bench_serve.py --plots). Pause freezes the charts on a snapshot of
+affordable (measured in bench/bench_serve.py). Pause freezes the charts on a snapshot of
 the window; the exports (CSV of the window at the full 60 Hz, PNG of the chart) use what is shown.
 """
 
@@ -24,8 +24,10 @@ CHART_HZ = 10.0
 LARGE_HZ = 5.0
 # Charts sent per 60 Hz tick for ALL tabs together: a chart update costs ~0.25 ms in the tick and
 # its share of viser's event loop (serialising ~12 KB), so the total is capped to keep the 3D
-# frames at 60 Hz. Up to 18 tabs get 10 updates/s; beyond, each tab's rate shrinks (30 tabs: 6/s).
-CHARTS_PER_TICK = 3
+# frames at 60 Hz. 5 per tick (300/s) gives 30 corner charts their full 10 updates/s; beyond 30
+# tabs each tab's rate shrinks. Measured at 30 tabs (bench/bench_serve.py): the frames stay at
+# 60/s, and the server takes ~4 % of a core more than with 3 per tick (6 updates/s per tab).
+CHARTS_PER_TICK = 5
 
 
 class ChartBudget:

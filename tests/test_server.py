@@ -1,13 +1,17 @@
 """The server shell without a browser: startup checks, the loop's statistics, the CLI entry."""
 
+import contextlib
 import json
 import socket
+import threading
 import time
+from collections import Counter
 
 import pytest
 
 from nvmp import Platform
 from nvmp.cli import main
+from nvmp.plot_panel import PlotPanel
 from nvmp.server import App, ServeError, TickStats, check_port_free, lan_addresses
 
 
@@ -70,3 +74,64 @@ def test_a_busy_udp_port_for_the_moog_base_is_an_error_and_frees_the_web_port():
         with pytest.raises(ServeError, match="cannot open a network port"):
             App(Platform.default(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
     check_port_free("127.0.0.1", web)  # the web server was stopped again
+
+
+class RawTab:
+    """A tab without a browser: a websocket client that says what a browser says first (its
+    camera) and then reads and drops everything, the way bench/bench_serve.py's clients do."""
+
+    def __init__(self, port: int) -> None:
+        import msgspec
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["viser-v1.1.1"], max_size=None, compression=None)
+        camera = {"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (3.0, 3.0, 2.0)}
+        camera |= {"fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 800, "image_width": 1280}
+        camera |= {"look_at": (0.0, 0.0, 0.5), "up_direction": (0.0, 0.0, 1.0)}
+        self.ws.send(msgspec.msgpack.encode(camera))
+        self.thread = threading.Thread(target=self._drain, daemon=True)
+        self.thread.start()
+
+    def _drain(self) -> None:
+        with contextlib.suppress(Exception):
+            while True:
+                self.ws.recv()
+
+    def close(self) -> None:
+        self.ws.close()
+        self.thread.join(timeout=5)
+
+
+def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
+    """The loop sends at most `per_tick` charts a tick for all tabs together, and the tab served
+    first rotates, so with the budget saturated every tab gets the same share."""
+    sent: list[tuple[int, int]] = []  # (tick, id of the uPlot handle)
+    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, verbose=False, joystick=None)
+    monkeypatch.setattr(
+        PlotPanel, "_send", staticmethod(lambda handle, data: sent.append((app.stats.ticks, id(handle))))
+    )
+    app.chart_budget.per_tick = 1  # 60 charts/s shared by 12 tabs: 5/s each, below the 10/s cap
+    tabs = []
+    try:
+        for _ in range(12):
+            tabs.append(RawTab(app.port))
+        wait = time.monotonic() + 20
+        while len(app.views) < 12 and time.monotonic() < wait:
+            time.sleep(0.05)
+        assert len(app.views) == 12
+        handles = {id(view.panel.plots.charts["dofs"]): view.session.id for view in app.views}
+        time.sleep(1.0)  # every tab has history and has had its first chart
+        start, first = app.stats.ticks, len(sent)
+        time.sleep(4.0)
+        ticks, window = app.stats.ticks - start, sent[first:]
+        per_tick = Counter(tick for tick, _ in window)
+        assert max(per_tick.values()) == 1  # never two charts in one tick
+        assert len(window) >= 0.9 * ticks  # the budget is used, not wasted
+        per_tab = Counter(handles[h] for _, h in window)
+        assert set(per_tab) == set(handles.values())  # only the tabs' corner charts, all of them
+        share = ticks / 12
+        assert all(0.8 * share <= n <= 1.2 * share for n in per_tab.values()), (share, per_tab)
+    finally:
+        for tab in tabs:
+            tab.close()
+        app.stop()
