@@ -31,7 +31,8 @@ CHARTS_PER_TICK = 5
 
 
 class ChartBudget:
-    """How many charts may still be sent in this tick (the loop resets it every tick)."""
+    """How many charts may still be sent in this tick (the loop resets it every tick): at most
+    `per_tick`, or one tab's visible charts if they are more."""
 
     def __init__(self, per_tick: int = CHARTS_PER_TICK) -> None:
         self.per_tick = per_tick
@@ -172,8 +173,12 @@ class PlotPanel:
             self._due = now + self._phase
         if now < self._due or (self._frozen is not None and self._drawn_frozen):
             return
-        if self.budget.left <= 0:
-            return  # due, but this tick's charts are spent: next tick (the loop rotates who is first)
+        budget = self.budget
+        if budget.left < budget.per_tick and len(keys) > budget.left:
+            # Due, but this tick's charts are spent: next tick (the loop rotates who is first).
+            # A tab's whole set always fits in an unspent tick, or a large view (8 charts) could
+            # never be sent under a budget of 5.
+            return
         self.budget.left -= len(keys)
         self._due = self._due + period if self._due + period > now else now + period
         self._drawn_frozen = self._frozen is not None
