@@ -409,6 +409,9 @@ def networked(tmp_path_factory):
         Platform.default(), "127.0.0.1", free_port(), verbose=False, joystick=None, charts="off",
         moog_port=0, net_port=0, engage_delay=0.3, moog_output=fake.address, operator_token="op-secret",
     )  # fmt: skip
+    # The test's host polls every 50 ms between page actions; with the browser sharing two cores,
+    # a gap beyond the hardware's 0.1 s watchdog would fault the base before it engages.
+    server.moog_base.base.watchdog_s = 1.0
     yield server, fake
     server.stop()
     fake.close()
