@@ -27,7 +27,7 @@ from nvmp.platform import Platform
 from nvmp.playback import Playback
 from nvmp.scaling import scale
 from nvmp.scene_pose import ScenePose, scene_pose
-from nvmp.telemetry import DOFS, NO_ROW, History, frame_telemetry
+from nvmp.telemetry import DOFS, History, frame_telemetry, rest_row
 
 # Machine states of the paper (keyboard, joystick, ride file) plus network and the built-in demo.
 MACHINE_STATES: tuple[str, ...] = ("keyboard", "demo", "joystick", "ride file", "network")
@@ -95,6 +95,7 @@ class Session:
         self._machine_state = "keyboard"
         # A new trainee's platform starts settled and rises to neutral, as the hardware does.
         self.pose = self.platform.park.copy()
+        self.start_row = rest_row(self.platform, self.pose)  # the telemetry "before" the first frame
         self.velocity = np.zeros(6)
         self.target = self.platform.neutral.copy()  # what the keyboard inputs ask for
         self.speed = RETURN_SPEED
@@ -542,7 +543,7 @@ class Simulation:
         lo, hi = leg_bounds(p)
         out_of_range = (input_lengths < lo) | (input_lengths > hi)
         violated = out_of_range.any(axis=1).tolist()
-        previous = np.array([s.last.telemetry if s.last is not None else NO_ROW for s in sessions])
+        previous = np.array([s.last.telemetry if s.last is not None else s.start_row for s in sessions])
         moved = (previous[:, DOFS] != shown).any(axis=1).tolist()
         origins = positions(p, shown)
         transforms = scene_pose(ik, shown, origins)

@@ -40,6 +40,14 @@ for _name, _labels, _unit in _GROUPS:
     _start += len(_labels)
 WIDTH = _start
 HISTORY_S = 60.0  # the longest chart window
+# The axes a vector group's x, y, z are in, said in the CSV header.
+_AXES = {
+    "linear_velocity": "base axes",
+    "angular_velocity": "base axes",
+    "linear_acceleration": "base axes",
+    "angular_acceleration": "base axes",
+    "head_specific_force": "rider axes",
+}
 
 
 def column_names(platform: Platform) -> list[str]:
@@ -51,12 +59,25 @@ def column_names(platform: Platform) -> list[str]:
         if unit == "rad|m":
             names += [f"{group}_{n} ({'rad' if i < 3 else 'm'})" for i, n in enumerate(labels)]
         else:
-            names += [f"{group}_{n} ({unit})" for n in labels]
+            axes = _AXES.get(group)
+            names += [f"{group}_{n} ({unit}{'' if axes is None else ', ' + axes})" for n in labels]
     return names
 
 
 NO_ROW = np.full(WIDTH, np.nan)  # "no previous frame": its differences count as zero rates
 DOFS = GROUPS["dofs"][0]  # the displayed pose's columns
+
+
+def rest_row(platform: Platform, pose: np.ndarray) -> np.ndarray:
+    """The row "before" a platform's first frame: at rest at `pose` (a new tab's platform starts
+    settled). With it the first frame's rates are the first step's, not zero, so the second
+    frame's acceleration is not the whole first step at once (a spike in every new tab's charts).
+    """
+    row = NO_ROW.copy()
+    row[DOFS] = pose
+    row[GROUPS["leg_length"][0]] = platform.leg_lengths(pose)
+    row[GROUPS["leg_velocity"][0]] = 0.0
+    return row
 
 
 def frame_telemetry(
@@ -144,28 +165,28 @@ class History:
 
 
 def decimate(t: np.ndarray, values: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """At most max_points samples that keep every peak: each bucket gives its minimum and maximum.
+    """At most max_points (>= 4) samples that keep every peak: each bucket gives its min and max.
 
-    `values` is (n, k). The window is cut into max_points / 2 equal buckets (the oldest few rows
-    that do not fill one are dropped); each bucket contributes two samples at its first and last
-    time, and each series puts its minimum and maximum there, the maximum first where the series
-    falls across the bucket (last value below the first), so no spike is lost to the stride and a
-    slope keeps its direction. Two `reduceat` calls: charts of 30 tabs are decimated 300 times a
-    second, and numpy's axis reductions on small arrays cost ~50 us each.
+    `values` is (n, k). The window is cut into max_points / 2 buckets of as equal a size as
+    possible (every row in one); each bucket contributes two samples at its first and last time,
+    and each series puts its minimum and maximum there, the maximum first where the series falls
+    across the bucket (last value below the first), so no spike is lost to the stride and a slope
+    keeps its direction. A peak is drawn up to one bucket's width from where it happened. NaN
+    (a frame without a value) is ignored unless a whole bucket is NaN. Two `reduceat` calls:
+    charts of 30 tabs are decimated 300 times a second, and numpy's axis reductions on small
+    arrays cost ~50 us each.
     """
     n = len(t)
     if n <= max_points:
         return t, values
-    buckets = max(1, max_points // 2)
-    size = n // buckets
-    m = size * buckets
-    v, tt = values[n - m :], t[n - m :]
-    starts = np.arange(0, m, size)
-    v_min, v_max = np.minimum.reduceat(v, starts, axis=0), np.maximum.reduceat(v, starts, axis=0)
-    falling = v[starts + size - 1] < v[starts]
+    buckets = max(2, max_points // 2)
+    edges = (np.arange(buckets + 1) * n) // buckets  # n > max_points: each bucket has >= 2 rows
+    starts, ends = edges[:-1], edges[1:] - 1
+    v_min, v_max = np.fmin.reduceat(values, starts, axis=0), np.fmax.reduceat(values, starts, axis=0)
+    falling = values[ends] < values[starts]
     out = np.empty((2 * buckets, values.shape[1]), dtype=values.dtype)
     out[0::2] = np.where(falling, v_max, v_min)
     out[1::2] = np.where(falling, v_min, v_max)
     times = np.empty(2 * buckets)
-    times[0::2], times[1::2] = tt[starts], tt[starts + size - 1]
+    times[0::2], times[1::2] = t[starts], t[ends]
     return times, out

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from nvmp.charts import chart_arrays, chart_specs, render_png
 from nvmp.dofs import HEAVE, ROLL
-from nvmp.dynamics import leg_forces
+from nvmp.dynamics import STANDARD_GRAVITY, leg_forces, rider_head
 from nvmp.kinematics import positions
 from nvmp.limits import envelope_leg_rates
 from nvmp.platform import Platform
@@ -56,6 +56,46 @@ def test_constant_heave_velocity_gives_leg_and_platform_velocity_and_no_accelera
     assert np.all(rows[0, cols("leg_velocity")] > 0)
 
 
+def test_an_accelerating_motion_gives_its_rates_forces_and_head_force_by_backward_differences():
+    # Heave and roll along parabolas: constant acceleration after the first frames.
+    a_heave, a_roll = 1.5, 0.8  # m/s^2, rad/s^2
+    t = np.arange(6) * DT
+    poses = np.tile(P.neutral, (6, 1))
+    poses[:, HEAVE] += 0.5 * a_heave * t**2
+    poses[:, ROLL] += 0.5 * a_roll * t**2
+    rows = rates = None
+    for i in range(6):
+        rows, rates, _ = telemetry(poses[i : i + 1], rows, rates)
+    v = (poses[5] - poses[4]) / DT
+    a = (v - (poses[4] - poses[3]) / DT) / DT
+    assert a[HEAVE] == pytest.approx(a_heave) and a[ROLL] == pytest.approx(a_roll)
+    assert rows[0, cols("linear_acceleration")] == pytest.approx([0, 0, a_heave])
+    assert rows[0, cols("angular_acceleration")][0] == pytest.approx(a_roll)  # roll about x at roll-only
+    lengths = P.leg_lengths(poses[3:6])
+    leg_a = (lengths[2] - 2 * lengths[1] + lengths[0]) / DT**2
+    np.testing.assert_allclose(rows[0, cols("leg_acceleration")], leg_a, rtol=1e-6)
+    assert np.abs(leg_a).max() > 0.1  # the legs really accelerate
+    expected = leg_forces(P, poses[5], v, a).forces
+    np.testing.assert_allclose(rows[0, cols("leg_force")], expected, rtol=1e-9)
+    static = leg_forces(P, poses[5]).forces
+    assert np.abs(expected - static).max() > 100  # the inertial part is there (N)
+    head = rider_head(P, poses[5], v, a).specific_force_rider / STANDARD_GRAVITY
+    np.testing.assert_allclose(rows[0, cols("head_specific_force")], head, rtol=1e-9)
+    assert head[2] > 1.1  # pushed up: more than 1 g along the spine
+
+
+def test_a_new_tab_rising_from_park_has_no_acceleration_spike_in_its_first_frames():
+    sim = Simulation(P, 60.0)
+    session = sim.add(Session(P))
+    accels = []
+    for _ in range(10):
+        report = sim.step().reports[0]
+        accels.append(report.telemetry[cols("linear_acceleration")][2])
+    # The limiter never accelerates harder than the heave limit; the first step is a real one.
+    assert max(np.abs(accels)) <= P.acceleration_max[HEAVE] + 1e-6, accels
+    assert session.last.telemetry[cols("linear_velocity")][2] > 0
+
+
 def test_first_frame_of_a_platform_has_zero_rates():
     x = P.neutral[None] + 0.01
     rows, _, _ = telemetry(x)
@@ -93,10 +133,18 @@ def test_decimation_keeps_every_peak_and_bounds_the_points(n, max_points, seed):
     if n <= max_points:
         np.testing.assert_array_equal(dv, values)
         return
-    # The rows dropped are only the oldest ones that do not fill a bucket.
-    kept = values[n - (n // (max_points // 2)) * (max_points // 2) :]
-    np.testing.assert_array_equal(dv.max(axis=0), kept.max(axis=0))
-    np.testing.assert_array_equal(dv.min(axis=0), kept.min(axis=0))
+    # Every row is in a bucket: the whole window's extremes, its first and last time, are kept.
+    np.testing.assert_array_equal(dv.max(axis=0), values.max(axis=0))
+    np.testing.assert_array_equal(dv.min(axis=0), values.min(axis=0))
+    assert dt_[0] == t[0] and dt_[-1] == t[-1]
+
+
+def test_decimation_ignores_a_missing_value_next_to_a_peak():
+    t = np.arange(179) * DT  # the first 3 s of a tab, 120 points: buckets of uneven size
+    values = np.zeros((179, 1))
+    values[10, 0], values[11, 0] = 9.0, np.nan
+    _, dv = decimate(t, values, 120)
+    assert np.nanmax(dv) == 9.0
 
 
 def test_decimation_keeps_the_direction_of_a_slope():
