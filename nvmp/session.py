@@ -149,7 +149,10 @@ class Session:
             self.mode = "parked"
         elif self.mode == "rising":
             self.mode = "normal"
-            self.speed = RETURN_SPEED if np.array_equal(self.target, self.platform.neutral) else 1.0
+            # Full speed for whatever drives the platform now (a ride, the demo, a stick: their
+            # targets must not lag at half speed); only the keyboard's "stay at neutral" glides.
+            at_neutral = self.machine_state == "keyboard" and np.array_equal(self.target, self.platform.neutral)
+            self.speed = RETURN_SPEED if at_neutral else 1.0
 
     @property
     def bypass_limits(self) -> bool:
@@ -518,6 +521,11 @@ class Simulation:
         if demo:
             times = np.array([sessions[i].sim_time + sessions[i].demo_phase for i in demo])
             target[demo] = demo_pose(p, times)
+        # Targets beyond the software limits (a ride file, a network stream: both may ask for
+        # more) are clamped BEFORE the limiter, so it brakes toward the limit in time; clamping
+        # only its output would stop the pose dead at the limit (an acceleration spike) and let
+        # the internal pose run on past it.
+        target = np.where(bypass[:, None], target, np.clip(target, p.dof_min, p.dof_max))
         new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
         commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
         shown = commanded.copy()

@@ -200,3 +200,43 @@ def test_choosing_the_current_machine_state_again_keeps_the_target():
     s.press(HEAVE, +1)
     s.set_machine_state("keyboard")  # e.g. the dropdown echoing its value
     assert s.target[HEAVE] == pytest.approx(0.2786)
+
+
+def _within_limits(poses, slack=1e-3):
+    v = np.diff(np.asarray(poses), axis=0) / DT
+    a = np.diff(v, axis=0) / DT
+    assert np.all(v <= P.velocity_max + 1e-6) and np.all(v >= P.velocity_min - 1e-6)
+    assert np.all(a <= P.acceleration_max + slack) and np.all(a >= P.acceleration_min - slack)
+
+
+def test_a_ride_beyond_the_software_limits_brakes_into_the_limit_not_against_it():
+    from nvmp.playback import Playback
+
+    sim, (s,) = sim_with()
+    settle(sim, 400)
+    t = np.arange(0, 4, DT)
+    frames = np.tile(P.neutral, (len(t), 1))
+    frames[:, ROLL] = 0.6 * np.sin(2 * np.pi * 0.25 * t)  # beyond the 0.3665 rad roll limit
+    s.scaling = False
+    s.load_ride(Playback(frames, 60.0), play=True)
+    poses = []
+    for r in settle(sim, 240):
+        poses.append(r[0].commanded)
+        assert s.pose[ROLL] <= P.dof_max[ROLL] + 1e-12  # the limiter's own pose stays inside too
+    poses = np.array(poses)
+    assert poses[:, ROLL].max() == pytest.approx(P.dof_max[ROLL])  # it does reach the limit
+    _within_limits(poses)  # and arrives there within the acceleration limits
+
+
+def test_after_rising_a_playing_ride_is_followed_at_full_speed():
+    from nvmp.playback import Playback
+
+    sim, (s,) = sim_with()
+    t = np.arange(0, 20, DT)
+    frames = np.tile(P.neutral, (len(t), 1))
+    frames[:, ROLL] = 0.15 * np.sin(3.0 * t)  # 0.45 rad/s at its peak, within the 0.52 limit
+    s.load_ride(Playback(frames, 60.0), play=True)  # as `nvmp serve --play` does for a new tab
+    settle(sim, 400)  # rises first, then plays
+    assert s.mode == "normal" and s.speed == 1.0
+    rolls = np.array([r[0].commanded[ROLL] for r in settle(sim, 300)])
+    assert np.abs(np.diff(rolls)).max() / DT > 0.44
