@@ -11,22 +11,32 @@ Phases (the host sequence that works on hardware, ../shared/reference/domain.md 
          caught up (or ramp_timeout)
       -> streaming: NEW_POSITION at the full limits
     park() (the stop button), a FAULT state, any latched fault bit, the base leaving ENGAGED or
-    no reply for reply_timeout -> parking: PARK until IDLE -> disarmed (again only by arm()),
-    or fault (PARK, forever) when the base is in a FAULT state or has latched faults; reset() (an
-    operator action) sends RESET until they clear -> disarmed.
-    A base that already reports ENGAGED on connecting is taken over at its feedback pose.
+    no reply for reply_timeout, or a reply whose feedback is not finite -> parking: PARK until
+    IDLE -> disarmed (again only by arm()), or fault (PARK, forever) when the base is in a FAULT
+    state or has latched faults; reset() (an operator action) sends RESET until they clear ->
+    disarmed.
+    The ramp starts from the pose the base reports when it engages (its neutral may not be exactly
+    NVMP's: domain.md gives -0.2286 m and -0.220775 m), not from NVMP's neutral, so the first
+    NEW_POSITION is one limited step from where the base really is. A base that reports ENGAGED
+    already on connecting (another host is driving it, or its state is unknown) is parked, not
+    taken over: its velocity is unknown, so no first command could be known to be safe. So is a
+    base engaged in any mode but DOF mode.
 
 Before arm() nothing is sent: only an operator starts talking to a real base.
 
 The safety gate (`SafetyGate`) decides every pose sent. A desired pose is taken as the new target
-only if it is finite, fresh (desired_time no older than stale_s), within the DOF software limits
-and every leg within its limits, with a small margin; otherwise the last accepted target holds and
-the reason is counted. The pose sent each frame is one nvmp.motion.limit_step toward the target
-(velocity and acceleration limits relative to the previous frame: never a jump), rounded to float32
-as the base will read it, and accepted only if it is legal AND the platform could still stop from
-it, braking at the acceleration limits, through legal poses. Otherwise the gate brakes along the
-stopping path checked on the previous frame, which by induction is legal; so a target whose path
-leaves the legs stops at the boundary instead of crossing it.
+only if it is finite, fresh (desired_time no older than stale_s), within the DOF software limits,
+the interface's command range and every leg within its limits, with a small margin; otherwise the
+last accepted target holds and the reason is counted. The pose sent each frame is one
+nvmp.motion.limit_step toward the target (velocity and acceleration limits relative to the
+previous command: never a jump), rounded to float32 as the base will read it, and accepted only if
+it is legal AND the platform could still stop from it, braking at the acceleration limits, through
+legal poses. Otherwise the gate brakes along the stopping path checked on the previous frame,
+which by induction is legal; so a target whose path leaves the legs stops at the boundary instead
+of crossing it. The step spans the real time since the previous command (one to two periods): a
+command sent late moves correspondingly further, so velocity and acceleration hold per second of
+the base's time, not only per command. A command asked for less than half a period after the
+previous one is not sent.
 """
 
 from __future__ import annotations
@@ -51,6 +61,12 @@ CAUGHT_UP = 1e-4  # rad, m: the ramp has reached the target
 _HALTED = mi.FAULT_STATES | {mi.DISABLED, mi.INHIBITED}
 
 
+def _describe(r: mi.Reply) -> str:
+    """'base FAULT2 WATCHDOG', with the feedback's state when it is not finite."""
+    text = f"base {r.state_name} {' '.join(r.fault_names())}".strip()
+    return text if np.all(np.isfinite(r.feedback)) else f"{text}, feedback not finite"
+
+
 class SafetyGate:
     """Velocity-, acceleration-, DOF- and leg-limited poses toward a target; see the module docstring."""
 
@@ -60,6 +76,11 @@ class SafetyGate:
         self.revision = revision
         self._neutral_heave = float(platform.neutral[HEAVE])
         self._brake = np.minimum(-platform.acceleration_min, platform.acceleration_max)
+        # Frames to brake from the fastest allowed velocity to rest, plus slack: the stopping path
+        # is always followed to the end (a platform file with slow brakes takes many frames).
+        v_max = np.maximum(platform.velocity_max, -platform.velocity_min)
+        self._brake_frames = int(np.ceil(np.max(v_max / self._brake) / self.dt)) + 2
+        self._range = mi.command_range(revision, self._neutral_heave)
         self.reset(platform.neutral)
 
     def reset(self, pose: np.ndarray) -> None:
@@ -70,16 +91,21 @@ class SafetyGate:
         self.target = self.pose.copy()
 
     def legal(self, poses: np.ndarray, margin: float = GATE_MARGIN) -> np.ndarray:
-        """(...,) True where poses (..., 6) are finite, inside the DOF limits and the legs, with `margin`."""
+        """(...,) True where poses (..., 6) are finite, inside the DOF limits, the interface's
+        command range (a custom platform may reach further than the base accepts) and the legs,
+        with `margin`."""
         p = self.platform
         poses = as_dofs(poses)
         finite = np.all(np.isfinite(poses), axis=-1)
         poses = np.where(finite[..., None], poses, p.neutral)
         inside = np.all((poses >= p.dof_min + margin) & (poses <= p.dof_max - margin), axis=-1)
+        moog = mi.to_moog(poses, self.revision, self._neutral_heave)
+        lo_cmd, hi_cmd = self._range
+        accepted = np.all((moog >= lo_cmd + margin) & (moog <= hi_cmd - margin), axis=-1)
         lengths = p.leg_lengths(poses)
         lo, hi = leg_bounds(p)
         legs = np.all((lengths >= lo + margin) & (lengths <= hi - margin), axis=-1)
-        return finite & inside & legs
+        return finite & inside & accepted & legs
 
     def accept(self, desired: object) -> str | None:
         """Take `desired` (NVMP DOFs) as the target; returns the reason if refused (the target holds)."""
@@ -111,31 +137,38 @@ class SafetyGate:
         return pose + velocity * self.dt, velocity
 
     def _stopping_path(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Poses (k, 6) of braking from (pose, velocity) to rest."""
+        """Poses (k, 6) of braking from (pose, velocity) to rest (all of them: at most
+        `_brake_frames`, which suffices from any allowed velocity)."""
         out = []
-        for _ in range(64):  # a few frames at the 6DOF2000E's limits; bounded in any case
+        for _ in range(self._brake_frames):
             if not velocity.any():
                 break
             pose, velocity = self._brake_step(pose, velocity)
             out.append(pose)
         return np.array(out).reshape(-1, 6)
 
-    def _take(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _take(self, pose: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`pose` as the base will read it: float32 Moog values and the NVMP pose and velocity from them."""
         moog = mi.to_float32(mi.to_moog(pose, self.revision, self._neutral_heave))
         nvmp = mi.from_moog(moog, self.revision, self._neutral_heave)
-        return moog, nvmp, (nvmp - self.pose) / self.dt
+        return moog, nvmp, (nvmp - self.pose) / dt
 
-    def step(self, speed: float = 1.0) -> tuple[np.ndarray, str]:
-        """Advance one frame; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped')."""
+    def step(self, speed: float = 1.0, dt: float | None = None) -> tuple[np.ndarray, str]:
+        """Advance one command; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped').
+
+        `dt` is the real time since the previous command, taken as one to two periods (default:
+        one): a late command moves as far as the limits allow over the time that really passed.
+        """
         p = self.platform
-        candidate, _ = limit_step(p, self.pose, self.velocity, self.target, self.dt, speed)
-        moog, pose, velocity = self._take(candidate)
+        dt = self.dt if dt is None else min(max(float(dt), self.dt), 2.0 * self.dt)
+        candidate, _ = limit_step(p, self.pose, self.velocity, self.target, dt, speed)
+        moog, pose, velocity = self._take(candidate, dt)
         path = np.vstack([pose[None], self._stopping_path(pose, velocity)])
         verdict = "moved"
         if not np.all(self.legal(path)):
-            # Brake: one step along the stopping path the previous frame verified.
-            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0])
+            # Brake: one step along the stopping path the previous frame verified, exactly (per
+            # nominal period; a late command only makes that braking gentler in real time).
+            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0], self.dt)
             verdict = "braked"
             if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
                 moog, pose, velocity = self.moog, self.pose, np.zeros(6)
@@ -173,11 +206,12 @@ class MoogHost:
         self.reply: mi.Reply | None = None  # the last reply
         self._t_phase = 0.0
         self._t_reply = -np.inf
+        self._t_command = -np.inf  # the last NEW_POSITION
         self._now = -np.inf
         self.last_event = ""
         self.counters: dict[str, int] = dict.fromkeys(
             ("frames", "sent", "missing", "stale", "invalid", "illegal", "braked", "stopped", "base fault",
-             "reply timeout", "engage timeout"), 0,
+             "reply timeout", "engage timeout", "engaged elsewhere", "too soon"), 0,
         )  # fmt: skip
 
     # ---- operator actions -----------------------------------------------------------------------
@@ -214,6 +248,17 @@ class MoogHost:
         else:
             self._enter("disarmed", "disarmed")
 
+    def command_sent(self, t: float) -> None:
+        """The command of the last step left at `t` (the caller's clock, later than that step's
+        `now`): the next step's motion spans the time from then. A send delayed after its step
+        would otherwise make the next command come sooner than the gate assumed."""
+        if np.isfinite(self._t_command):
+            self._t_command = max(self._t_command, float(t))
+
+    def reply_age(self, now: float) -> float:
+        """Seconds since the base last answered (inf: never)."""
+        return now - self._t_reply
+
     def _enter(self, phase: str, event: str) -> None:
         self.phase, self._t_phase, self.last_event = phase, max(self._now, self._t_phase), event
         if phase in ("engaging", "ramp", "streaming"):
@@ -246,6 +291,9 @@ class MoogHost:
         if self.phase == "disarmed":  # parked or reset just now
             return None
         self._take_desired(now, desired, desired_time)
+        if self.phase in ("ramp", "streaming") and now - self._t_command < 0.5 * self.gate.dt:
+            self.counters["too soon"] += 1
+            return None  # called faster than the rate: the gate's steps are per period
         word, moog = self._command(now)
         self.counters["sent"] += 1
         return mi.encode_command(word, moog)
@@ -254,43 +302,52 @@ class MoogHost:
         """Phase changes from the base's reply and the timers."""
         phase, r = self.phase, reply
         # A base that faulted, latched a fault bit, or was disabled or inhibited must not move.
-        faulty = r is not None and (r.state in _HALTED or r.faults != 0)
+        # A reply whose feedback is not finite says the base does not know where it is.
+        faulty = r is not None and (r.state in _HALTED or r.faults != 0 or not np.all(np.isfinite(r.feedback)))
         if phase == "connecting" and r is not None:
             if faulty:
-                self._enter("fault", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+                self._enter("fault", _describe(r))
             elif r.state == mi.ENGAGED:
-                self._take_over(r)
+                self.counters["engaged elsewhere"] += 1
+                self._enter("parking", "the base was engaged already (another host?): parking; arm again once parked")
             elif r.state == mi.IDLE:
                 self._enter("engaging", "engaging")
         elif phase in ("engaging", "ramp", "streaming"):
             if faulty or (r is not None and phase != "engaging" and r.state != mi.ENGAGED):
                 self.counters["base fault"] += 1
-                self._enter("parking", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+                self._enter("parking", _describe(r))
             elif now - self._t_reply > self.reply_timeout:
                 self.counters["reply timeout"] += 1
                 self._enter("parking", f"no reply for {self.reply_timeout:g} s")
             elif phase == "engaging" and r is not None and r.state == mi.ENGAGED:
-                self.gate.reset(self.platform.neutral)
-                self._enter("ramp", "engaged")
+                self._start_ramp(r)
             elif phase == "engaging" and now - self._t_phase > self.engage_timeout:
                 self.counters["engage timeout"] += 1
                 self._enter("parking", f"not engaged after {self.engage_timeout:g} s")
         elif phase == "parking" and r is not None:
             if r.state in _HALTED or (r.state == mi.IDLE and r.faults):
-                self._enter("fault", f"base {r.state_name} {' '.join(r.fault_names())}".strip())
+                self._enter("fault", _describe(r))
             elif r.state == mi.IDLE:
                 self._enter("disarmed", "parked")
         elif phase == "resetting" and r is not None and not faulty:
             self._enter("disarmed", "reset")
 
-    def _take_over(self, r: mi.Reply) -> None:
-        """The base is engaged already: continue from where it is, or park if that is not a legal pose."""
+    def _start_ramp(self, r: mi.Reply) -> None:
+        """The base engaged: the ramp starts at rest where it reports to be, if that is legal and
+        in DOF mode; otherwise it is parked."""
+        if r.state_word & mi.MODE_MASK != mi.MODE_DOF:
+            self.counters["base fault"] += 1
+            self._enter("parking", f"the base engaged in a mode other than DOF (state word {r.state_word:#x})")
+            return
         pose = mi.from_moog(r.feedback, self.revision, float(self.platform.neutral[HEAVE]))
-        if self.gate.legal(pose):
-            self.gate.reset(pose)
-            self._enter("ramp", "took over an engaged base")
-        else:
-            self._enter("parking", "engaged base at an illegal pose")
+        if not self.gate.legal(pose):
+            self.counters["base fault"] += 1
+            self._enter("parking", "the base engaged at a pose outside NVMP's limits")
+            return
+        self.gate.reset(pose)
+        off = float(np.max(np.abs(self.gate.pose - self.platform.neutral)))
+        self._t_command = -np.inf
+        self._enter("ramp", "engaged" if off < 1e-3 else f"engaged {off * 1000:.1f} mm/mrad from NVMP's neutral")
 
     def _take_desired(self, now: float, desired: np.ndarray | None, desired_time: float | None) -> None:
         if self.phase not in ("ramp", "streaming"):
@@ -311,7 +368,10 @@ class MoogHost:
         if phase == "engaging":
             return mi.ENGAGE, self._neutral_moog
         if phase in ("ramp", "streaming"):
-            moog, verdict = self.gate.step(self.ramp_speed if phase == "ramp" else 1.0)
+            elapsed = now - self._t_command  # the gate takes it as one to two periods
+            self._t_command = now
+            dt = self.gate.dt if not np.isfinite(elapsed) else elapsed  # the first command: one period
+            moog, verdict = self.gate.step(self.ramp_speed if phase == "ramp" else 1.0, dt)
             if verdict != "moved":
                 self.counters[verdict] += 1
             caught_up = np.max(np.abs(self.gate.target - self.gate.pose)) < CAUGHT_UP

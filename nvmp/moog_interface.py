@@ -115,6 +115,9 @@ class PacketError(ValueError):
     def __init__(self, message: str, kind: str) -> None:
         super().__init__(message)
         self.kind = kind
+        # A reply whose words are readable but whose feedback is not finite: the fault and state
+        # words still matter to the host (an ESTOP must not be lost with the bad feedback).
+        self.reply: Reply | None = None
 
 
 def _check_revision(revision: str) -> None:
@@ -262,5 +265,9 @@ def decode_reply(data: bytes) -> Reply:
     if len(data) != REPLY_SIZE:
         raise PacketError(f"size {len(data)}, expected {REPLY_SIZE}", "size")
     faults, io, state_word, *feedback, spare = REPLY.unpack(data)
-    _check_finite(tuple(feedback), "feedback ")
+    try:
+        _check_finite(tuple(feedback), "feedback ")
+    except PacketError as exc:
+        exc.reply = Reply(faults, io, state_word, np.array(feedback), spare)
+        raise
     return Reply(faults, io, state_word, np.array(feedback), spare)

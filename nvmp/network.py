@@ -140,6 +140,11 @@ class FrameInputService:
         self.endpoint.close()
 
 
+OUTPUT_ERRORS_TO_PARK = 30  # consecutive send-thread errors (0.5 s at 60 Hz) before a plain PARK
+PARK_ON_EXIT_S = 30.0  # how long shutting down waits for an engaged base to park
+EXIT_SILENCE_S = 2.0  # ... unless the base has not answered for this long
+
+
 class MoogOutput:
     """One tab's motion to a real 6DOF2000E through `MoogHost`'s sequence and safety gate.
 
@@ -168,9 +173,11 @@ class MoogOutput:
         self._lock = threading.Lock()
         self._offer: tuple[np.ndarray, float] | None = None  # (pose, time) from the loop
         self.bad_replies = 0
-        # When each of the last commands left (perf_counter): the spacing the base really got,
-        # which a receiver's clock can only see through its own scheduling jitter.
-        self.sent_times: deque[float] = deque(maxlen=600)
+        self.errors = 0  # exceptions in the send thread (each also shown as the last event)
+        # When each of the last commands left (perf_counter) and the pose it carried (NVMP DOFs):
+        # the motion the base really got, which a receiver's clock only sees through its own
+        # scheduling jitter.
+        self.sent: deque[tuple[float, np.ndarray]] = deque(maxlen=600)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nvmp-moog-output", daemon=True)
         self._thread.start()
@@ -221,6 +228,7 @@ class MoogOutput:
 
     def _run(self) -> None:
         last = -np.inf
+        failures = 0  # consecutive errors of the step below
         while not self._stop.is_set():
             # Never closer than one period to the previous command; a late wake-up is not caught up.
             wait = last + self.period - time.perf_counter()
@@ -233,8 +241,18 @@ class MoogOutput:
                 # Spaced from when the previous command really left, not from when it was decided:
                 # a thread preempted between the two must not send the next one early.
                 last = self._step(now) or now
+                failures = 0
             except Exception as exc:  # a bug here must not end the commands (the base would fault)
-                self.host.last_event = f"output error: {type(exc).__name__}: {exc}"
+                failures += 1
+                self.errors += 1
+                error = f"output error: {type(exc).__name__}: {exc}"
+                self.host.last_event = error
+                if failures >= OUTPUT_ERRORS_TO_PARK:
+                    # Persistent: park the base with a plain PARK at the last pose sent, the one
+                    # command that needs nothing of the code that is failing.
+                    self.host.park()
+                    self.host.last_event = f"{error} ({failures} in a row): parking"
+                    self.sender.send(mi.encode_command(mi.PARK, self.host.gate.moog))
 
     def _step(self, now: float) -> float | None:
         """One command to the base, if the host sequence has one. Returns when it left."""
@@ -242,8 +260,10 @@ class MoogOutput:
         for data in self.sender.receive():
             try:
                 reply = mi.decode_reply(data)
-            except mi.PacketError:
+            except mi.PacketError as exc:
                 self.bad_replies += 1
+                if exc.reply is not None:  # readable words, feedback not finite: the host parks
+                    reply = exc.reply
         offer = self._offer
         desired, desired_time = (None, None) if offer is None else offer
         with self._lock:
@@ -254,7 +274,9 @@ class MoogOutput:
             return None
         self.sender.send(command)
         sent = time.perf_counter()
-        self.sent_times.append(sent)
+        with self._lock:
+            self.host.command_sent(sent)
+        self.sent.append((sent, self.host.gate.pose.copy()))
         return sent
 
     def status(self) -> dict:
@@ -263,9 +285,26 @@ class MoogOutput:
             status["session"] = None if self.session is None else self.session.id
         status["peer"] = "{}:{}".format(*self.sender.peer)
         status["bad_replies"] = self.bad_replies
+        status["errors"] = self.errors
         return status
 
-    def close(self) -> None:
+    @property
+    def moving(self) -> bool:
+        """True while the base may be engaged by us: shutting down must park it first."""
+        with self._lock:
+            return self.host.phase in ("connecting", "engaging", "ramp", "streaming", "parking")
+
+    def close(self, park_timeout: float = PARK_ON_EXIT_S) -> None:
+        """Stop; an engaged base is parked first (up to `park_timeout` s), never left to its
+        watchdog. A second Ctrl+C during the wait interrupts it."""
+        if self.moving:
+            self.stop()
+            start = time.perf_counter()
+            while self.moving and self._thread.is_alive():
+                now = time.perf_counter()
+                if now - start > park_timeout or self.host.reply_age(now) > EXIT_SILENCE_S:
+                    break  # no base there (or it does not answer): nothing more to wait for
+                time.sleep(0.05)
         self._stop.set()
         self._thread.join(timeout=2)
         self.sender.close()

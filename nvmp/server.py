@@ -460,5 +460,7 @@ def serve(platform: Platform, host: str, port: int, **options: object) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if app.output is not None and app.output.moving:
+            print("nvmp: parking the motion base before exit (Ctrl+C again to leave it now)", flush=True)
         app.stop()
     return 0

@@ -215,11 +215,8 @@ class UdpSender:
             self._sock.close()
             raise
         self._sock.setblocking(False)
+        self.peer: tuple[str, int] = self._sock.getpeername()[:2]  # kept: still known once closed
         self.counters = _Counters("sent", "send_errors", "received", "oversize", "receive_errors")
-
-    @property
-    def peer(self) -> tuple[str, int]:
-        return self._sock.getpeername()[:2]
 
     def send(self, data: bytes) -> bool:
         try:

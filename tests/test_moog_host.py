@@ -97,21 +97,78 @@ def test_connect_engage_ramp_stream_park():
     assert host.phase == "disarmed" and host.last_event == "parked"
 
 
-def test_takes_over_an_engaged_base_where_it_is():
+def test_a_base_engaged_already_on_connecting_is_parked_not_taken_over():
+    # Its velocity is unknown (another host may be driving it): no first command is known safe.
     pose = P.neutral + [0.05, 0, 0, 0.02, 0, 0]
     host = MoogHost(P)
     host.arm()
     first = mi.decode_command(host.step(0.0, P.neutral, reply(mi.ENGAGED, feedback=mi.to_moog(pose))))
-    assert first.word == mi.NEW_POSITION and host.phase == "ramp"
-    # The first pose sent is one limited step from where the base is, not a jump to neutral.
-    assert np.max(np.abs(mi.from_moog(first.dofs) - pose)) < 0.01
+    assert first.word == mi.PARK and host.phase == "parking" and "engaged already" in host.last_event
+    assert host.counters["engaged elsewhere"] == 1
 
 
-def test_takes_over_an_engaged_base_at_an_illegal_pose_by_parking():
-    host = MoogHost(P)
+def through_engage(host, engaged_reply):
     host.arm()
-    bad = P.neutral + [0, 0, 0, 0, 0.25, 0]
-    assert mi.decode_command(host.step(0.0, None, reply(mi.ENGAGED, feedback=mi.to_moog(bad)))).word == mi.PARK
+    assert mi.decode_command(host.step(0.0)).word == mi.DOF_MODE
+    assert mi.decode_command(host.step(DT, reply=reply(mi.IDLE))).word == mi.ENGAGE
+    return mi.decode_command(host.step(2 * DT, P.neutral + [0.02, 0, 0, 0, 0, 0], engaged_reply))
+
+
+def test_the_ramp_starts_where_the_base_engaged_not_at_nvmps_neutral():
+    # domain.md: Moog's sample code puts neutral at -0.220775 m, MCIS at -0.2286 m (E11, z down).
+    moog_neutral = NEUTRAL_MOOG.copy()
+    moog_neutral[2] = -0.220775
+    host = MoogHost(P, ramp_speed=1.0)
+    first = through_engage(host, reply(mi.ENGAGED, feedback=moog_neutral))
+    assert first.word == mi.NEW_POSITION and host.phase in ("ramp", "streaming")
+    assert "7.8 mm" in host.last_event
+    # One limited step from where the base is: at rest, so at most a_max * dt^2 of heave.
+    step = abs(first.dofs[2] - moog_neutral[2])
+    assert step <= P.acceleration_max[3] * DT**2 + 1e-7, step
+
+
+@pytest.mark.parametrize(
+    ("engaged", "why"),
+    [
+        (mi.Reply(0, 0, mi.ENGAGED, NEUTRAL_MOOG), "mode other than DOF"),  # mode bits 0: not DOF mode
+        (reply(mi.ENGAGED, feedback=mi.to_moog(P.neutral + [0, 0, 0, 0, 0.25, 0])), "outside NVMP's limits"),
+    ],
+)
+def test_a_base_that_engages_in_another_mode_or_at_an_illegal_pose_is_parked(engaged, why):
+    host = MoogHost(P)
+    assert through_engage(host, engaged).word == mi.PARK
+    assert host.phase == "parking" and why in host.last_event
+
+
+def test_a_reply_with_non_finite_feedback_parks():
+    host, t = engaged_host()
+    bad = mi.Reply(0, 0, mi.ENGAGED | mi.MODE_DOF, np.array([0, 0, math.nan, 0, 0, 0]))
+    assert mi.decode_command(host.step(t + DT, P.neutral, bad)).word == mi.PARK
+    assert "feedback not finite" in host.last_event
+
+
+def test_a_late_command_moves_as_far_as_the_real_time_allows_and_an_early_one_is_not_sent():
+    host, t = engaged_host(ramp_speed=1.0)
+    far = P.neutral + [0.2, 0, 0, 0, 0, 0]
+    t, packets = run_stream(host, t, [far] * 20)  # up to speed
+    v = (sent_poses(packets[-1:]) - sent_poses(packets[-2:-1]))[0, ROLL] / DT
+    assert v == pytest.approx(P.velocity_max[ROLL], rel=1e-3)
+    assert host.step(t + 0.2 * DT, far, reply(mi.ENGAGED)) is None  # too soon: nothing sent
+    late = host.step(t + 1.5 * DT, far, reply(mi.ENGAGED))  # 25 ms after the previous command
+    step = (sent_poses([late]) - sent_poses(packets[-1:]))[0, ROLL]
+    assert step / (1.5 * DT) == pytest.approx(P.velocity_max[ROLL], rel=1e-3)  # per second: the same speed
+    assert host.counters["too soon"] == 1
+
+
+def test_the_stopping_path_is_followed_to_rest_on_a_platform_with_slow_brakes():
+    import dataclasses
+
+    slow = dataclasses.replace(P, acceleration_min=P.acceleration_min / 100, acceleration_max=P.acceleration_max / 100)
+    gate = SafetyGate(slow, DT)
+    path = gate._stopping_path(slow.neutral, slow.velocity_max.copy())
+    assert len(path) > 64  # more than the old fixed bound
+    v_end = (path[-1] - path[-2]) / DT
+    assert np.allclose(v_end, 0)
 
 
 def test_e16_sends_heave_zero_at_neutral():
@@ -292,7 +349,7 @@ def test_the_gate_never_sends_an_illegal_or_too_fast_pose(segments, ramp_speed):
     host, t = engaged_host(ramp_speed=ramp_speed)
     desired = [d for d, n in segments for _ in range(n)]
     t, packets = run_stream(host, t, desired)
-    first = sent_poses([host.step(t, None, reply(mi.ENGAGED))])  # one more, a hold
+    first = sent_poses([host.step(t + DT, None, reply(mi.ENGAGED))])  # one more, a hold
     poses = np.vstack([sent_poses(packets), first])
     assert_within_limits(poses)
     assert host.counters["stopped"] == 0

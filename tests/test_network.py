@@ -188,12 +188,16 @@ def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
         assert base.status()["state"] == "ENGAGED"
         source.set_dof(ROLL, 0.12)
         source.set_dof(SURGE, -0.05)
-        sent = []
-        loop.run(3.0, lambda: sent.append(output.host.gate.pose.copy()))
+        output.sent.clear()
+        loop.run(3.0)
         np.testing.assert_allclose(follower.pose, source.pose, atol=1e-5)
         assert follower.pose[ROLL] == pytest.approx(0.12, abs=1e-5)
-        v = np.diff(np.array(sent), axis=0) * 60
-        assert np.all(v <= P.velocity_max + 1e-6) and np.all(v >= P.velocity_min - 1e-6)
+        times, sent = np.array([t for t, _ in output.sent]), np.array([x for _, x in output.sent])
+        # Per second of real time between the commands as they left (the gate steps over the time
+        # since the previous command; a few percent for the time between deciding and sending).
+        v = np.diff(sent, axis=0) / np.diff(times)[:, None]
+        assert np.all(v <= P.velocity_max * 1.05) and np.all(v >= P.velocity_min * 1.05)
+        assert np.abs(v).max() > 0.4  # it did move at speed
         assert legal_all_along(sent)
         output.stop()
         loop.until(lambda: base.status()["state"] == "IDLE", 20, "the base to park")
@@ -358,7 +362,7 @@ def test_the_output_never_sends_two_commands_closer_than_a_period():
                 roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
             loop.run(0.3)
         # On the sender's clock: never two commands closer than one period.
-        sent = np.diff(np.array(output.sent_times)[-80:])
+        sent = np.diff(np.array([t for t, _ in output.sent])[-80:])
         assert sent.min() >= 1 / 60, sent.min()
         # On the receiver's clock its own scheduling adds jitter (one datagram read late, the next
         # on time), but over the bursts the rate stays one per period: a burst of 12 per stall
@@ -375,3 +379,54 @@ def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard(engaged):
     engaged.session.set_machine_state("keyboard")
     engaged.loop.run(1.0)  # no host packets meanwhile: the watchdog must still trip
     assert engaged.base.status()["state"] == "FAULT2"
+
+
+def test_shutting_down_parks_an_engaged_base_rather_than_leaving_it_to_its_watchdog():
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    output = MoogOutput(P, *fake.address, token="t")
+    source = Session(P)
+    loop = Loop(NetworkRoles(output=output), source)
+    try:
+        loop.run(2.5)
+        output.arm(source, "t")
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+        output.close()  # Ctrl+C: the loop has stopped offering poses
+        words = [w for w, _ in fake.received()]
+        assert words[-1] == PARK and fake.state == IDLE
+        assert output.status()["phase"] == "disarmed"
+    finally:
+        output.close()
+        fake.close()
+
+
+def test_shutting_down_with_no_base_answering_does_not_wait_for_a_park():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as nobody:
+        nobody.bind(("127.0.0.1", 0))  # a port that receives but never answers
+        output = MoogOutput(P, *nobody.getsockname(), token="t")
+        output.arm(Session(P), "t")
+        time.sleep(0.2)
+        start = time.perf_counter()
+        output.close()
+        assert time.perf_counter() - start < 4.0
+
+
+def test_persistent_errors_in_the_send_thread_end_in_a_plain_park(monkeypatch):
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    output = MoogOutput(P, *fake.address, token="t")
+    source = Session(P)
+    loop = Loop(NetworkRoles(output=output), source)
+    try:
+        loop.run(2.5)
+        output.arm(source, "t")
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+
+        def broken(*args, **kwargs):
+            raise RuntimeError("a bug")
+
+        monkeypatch.setattr(output.host, "step", broken)
+        loop.until(lambda: fake.received()[-1][0] == PARK, 5, "a PARK")
+        assert output.status()["errors"] >= 30 and "a bug" in output.host.last_event
+    finally:
+        monkeypatch.undo()
+        output.close()
+        fake.close()
