@@ -14,14 +14,25 @@ name and shape suggest.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
 
 from nvmp.joystick_device import DeviceEvent, DeviceInfo, DeviceState, JoystickBackend
-from nvmp.joystick_mapping import Mapping, MappingError, dumps_mapping, file_stem, loads_mapping, preset_for
+from nvmp.joystick_mapping import (
+    MAX_FILE_BYTES,
+    Mapping,
+    MappingError,
+    dumps_mapping,
+    file_stem,
+    loads_mapping,
+    preset_for,
+    validate_mapping,
+)
 from nvmp.session import Session
 
 POLL_HZ = 60.0
@@ -48,6 +59,7 @@ class JoystickService:
         self._devices: dict[int, DeviceInfo] = {}
         self._states: dict[int, DeviceState] = {}
         self._claims: dict[int, Session] = {}  # instance id -> the session it drives
+        self._pending: dict[int, object] = {}  # id(session) -> token of its claim in progress
         self._lock = threading.Lock()
         self._devices_listeners: list[DevicesListener] = []
         self._action_listeners: list[ActionListener] = []
@@ -120,8 +132,10 @@ class JoystickService:
             for event in events:
                 self._apply(event, lost)
             claims = list(self._claims.items())
-        for session in lost:
-            session.joystick_unplugged()
+            # Under the service lock, like claim()'s attach: an unplug is never told to a session
+            # that has meanwhile attached another device, nor missed by one still attaching.
+            for session in lost:
+                session.joystick_unplugged()
         states = {}
         for instance_id, session in claims:
             state = backend.state(instance_id)
@@ -171,34 +185,58 @@ class JoystickService:
             return self._claims.get(instance_id)
 
     # ---- claims -------------------------------------------------------------------------------
+    def _claimable(self, session: Session, instance_id: int) -> DeviceInfo:
+        """The device, if `session` may drive it (call under the lock); else LookupError."""
+        device = self._devices.get(instance_id)
+        if device is None:
+            raise LookupError("that joystick is no longer connected")
+        holder = self._claims.get(instance_id)
+        if holder is not None and holder is not session:
+            raise LookupError(f"{device.name} is driving trainee #{holder.id}'s platform")
+        return device
+
     def claim(self, session: Session, instance_id: int) -> Mapping:
         """Let `session` drive the device; returns the mapping it starts with.
 
-        Raises LookupError if the device is gone or drives another platform.
+        Raises LookupError if the device is gone or drives another platform (checked again after
+        the mapping file is read: it may be unplugged or taken meanwhile), or if `release(session)`
+        came while the file was read (a closing tab does not take a device back).
+        A mapping file that cannot be used never fails the claim: the preset is used and the
+        session gets a notice saying why.
         """
+        token = object()
         with self._lock:
-            device = self._devices.get(instance_id)
-            if device is None:
-                raise LookupError("that joystick is no longer connected")
-            holder = self._claims.get(instance_id)
-            if holder is not None and holder is not session:
-                raise LookupError(f"{device.name} is driving trainee #{holder.id}'s platform")
-            for other, s in list(self._claims.items()):
-                if s is session:
-                    del self._claims[other]  # one device per platform
-            self._claims[instance_id] = session
-        mapping, problem = self.load_mapping(device)
+            device = self._claimable(session, instance_id)
+            self._pending[id(session)] = token
+        try:
+            mapping, problem = self.load_mapping(device)  # file I/O: outside the lock
+            with self._lock:
+                if self._pending.get(id(session)) is not token:
+                    raise LookupError("joystick selection cancelled: the device was released meanwhile")
+                device = self._claimable(session, instance_id)
+                # Attached and recorded under the lock the poll thread handles unplugs under, so
+                # an unplug is either seen before this (LookupError above) or after it (the
+                # session's joystick_unplugged: hold, then neutral, and a notice).
+                session.attach_joystick(device, mapping)
+                for other, s in list(self._claims.items()):
+                    if s is session:
+                        del self._claims[other]  # one device per platform
+                self._claims[instance_id] = session
+        finally:
+            with self._lock:
+                if self._pending.get(id(session)) is token:
+                    del self._pending[id(session)]
         if problem:
             session.notices.append(problem)
-        session.attach_joystick(device, mapping)
         return mapping
 
     def release(self, session: Session) -> None:
         with self._lock:
+            self._pending.pop(id(session), None)  # a claim still reading its file is cancelled
             for instance_id, s in list(self._claims.items()):
                 if s is session:
                     del self._claims[instance_id]
-        session.detach_joystick()
+            session.detach_joystick()
 
     # ---- mapping files -------------------------------------------------------------------------
     def mapping_path(self, device: DeviceInfo) -> Path | None:
@@ -207,26 +245,74 @@ class JoystickService:
         return self.mappings_dir / f"{file_stem(device.name)}.toml"
 
     def load_mapping(self, device: DeviceInfo) -> tuple[Mapping, str | None]:
-        """The saved mapping for this device model, else a preset; and a problem to report."""
+        """The saved mapping for this device model, else a preset; and a problem to report.
+
+        Never raises: a file that cannot be read or used is reported (one line) and ignored.
+        """
         path = self.mapping_path(device)
         preset = preset_for(device.name, device.axes, device.buttons)
-        if path is None or not path.exists():
+        if path is None:
             return preset, None
         try:
-            return loads_mapping(path.read_text(encoding="utf-8"), source=str(path)), None
-        except (OSError, UnicodeDecodeError, MappingError) as exc:
-            return preset, f"saved joystick mapping not used ({exc}); using the {preset.name!r} preset"
+            try:
+                with path.open("rb") as file:
+                    data = file.read(MAX_FILE_BYTES + 1)  # a huge file is not read into memory whole
+            except FileNotFoundError:
+                return preset, None  # nothing saved for this model yet
+            if len(data) > MAX_FILE_BYTES:
+                raise MappingError(f"{path}: larger than {MAX_FILE_BYTES // 1024} KiB, not a mapping")
+            try:
+                text = data.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise MappingError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+            return loads_mapping(text, source=str(path)), None
+        except (OSError, MappingError) as exc:
+            problem = exc
+        except Exception as exc:  # loads_mapping raises MappingError only; this is a backstop
+            problem = f"{type(exc).__name__}: {exc}"
+        reason = " ".join(str(problem).split())  # one line
+        return preset, f"saved joystick mapping not used ({reason}); using the {preset.name!r} preset"
 
     def save_mapping(self, device: DeviceInfo, mapping: Mapping) -> Path:
-        """Write the mapping for this device model (atomically: a crash leaves the old file)."""
+        """Write the mapping for this device model, atomically: a reader (or a crash) sees the old
+        file or the new one, never a mix, also when several tabs save at once.
+
+        Raises MappingError for a mapping that is not valid, OSError if the file cannot be written.
+        """
         path = self.mapping_path(device)
         if path is None:
             raise OSError("this server was started without a joystick mappings folder")
+        text = dumps_mapping(validate_mapping(mapping))
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(dumps_mapping(mapping), encoding="utf-8")
-        tmp.replace(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as file:
+                if hasattr(os, "fchmod"):
+                    os.fchmod(file.fileno(), 0o644)  # mkstemp's 0600 would hide it from other users
+                file.write(text)
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        _fsync_folder(path.parent)
         return path
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename durable (POSIX; elsewhere, or on a file system that refuses, skip it)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def pygame_backend() -> JoystickBackend:

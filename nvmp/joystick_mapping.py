@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -138,6 +139,9 @@ def dof_commands(mapping: Mapping, raw_axes: tuple[float, ...]) -> np.ndarray:
     for raw, axis in zip(raw_axes, mapping.axes, strict=False):
         if axis.dof is not None:
             command[axis.dof] += shape_axis(raw, axis)
+    # validate_mapping keeps gains finite; should one slip through, a NaN commands nothing
+    # rather than poisoning the pose.
+    command[~np.isfinite(command)] = 0.0
     return np.clip(command, -1.0, 1.0)
 
 
@@ -254,27 +258,109 @@ def file_stem(device_name: str) -> str:
     return stem or "joystick"
 
 
-def loads_mapping(text: str, source: str = "<mapping>") -> Mapping:
-    """Parse and validate mapping TOML; every problem names `source` and the field."""
+def _shown(value: object) -> str:
+    """A value for an error message: its repr, cut short (a file may hold a 4000-digit number)."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
+
+def _number(value: object, lo: float, hi: float, where: str, fail: Callable[[str, str], MappingError]) -> float:
+    # Compared before float(): float() of a huge integer overflows; NaN fails every comparison.
+    if isinstance(value, bool) or not isinstance(value, int | float) or not lo <= value <= hi:
+        raise fail(where, f"expected a number in [{lo:g}, {hi:g}], got {_shown(value)}")
+    return float(value)
+
+
+def _flag(value: object, where: str, fail: Callable[[str, str], MappingError]) -> bool:
+    if not isinstance(value, bool):
+        raise fail(where, f"expected true or false, got {_shown(value)}")
+    return value
+
+
+def _failer(source: str) -> Callable[[str, str], MappingError]:
     def fail(where: str, problem: str) -> MappingError:
         return MappingError(f"{source}: {where}: {problem}")
 
+    return fail
+
+
+def validate_axis(axis: object, where: str = "axis", source: str = "<mapping>") -> AxisMap:
+    """`axis` if every field is in range (as a clean AxisMap: floats, bools), else MappingError.
+
+    The one set of range checks for an axis: the file parser and the GUI's edits both use it.
+    """
+    fail = _failer(source)
+    if not isinstance(axis, AxisMap):
+        raise fail(where, "expected an axis mapping")
+    dof = axis.dof
+    if dof is not None and (isinstance(dof, bool) or not isinstance(dof, int) or not 0 <= dof < len(DOF_NAMES)):
+        raise fail(f"{where}.dof", f"expected none or one of {', '.join(DOF_NAMES)}, got {_shown(dof)}")
+    return AxisMap(
+        dof=dof,
+        invert=_flag(axis.invert, f"{where}.invert", fail),
+        gain=_number(axis.gain, 0.0, MAX_GAIN, f"{where}.gain", fail),
+        dead_zone=_number(axis.dead_zone, 0.0, MAX_DEAD_ZONE, f"{where}.dead_zone", fail),
+        expo=_number(axis.expo, 0.0, 1.0, f"{where}.expo", fail),
+        pedal=_flag(axis.pedal, f"{where}.pedal", fail),
+        centre=None if axis.centre is None else _number(axis.centre, -1.0, 1.0, f"{where}.centre", fail),
+    )
+
+
+def validate_mapping(mapping: object, source: str = "<mapping>") -> Mapping:
+    """`mapping` if it is usable (name stripped, numbers as floats), else MappingError naming the field.
+
+    Every mapping that reaches a session goes through this: `loads_mapping` (a file), the
+    joystick panel (an edit: viser does not range-check what a client sends) and
+    `JoystickService.save_mapping`.
+    """
+    fail = _failer(source)
+    if not isinstance(mapping, Mapping):
+        raise fail("mapping", "expected a joystick mapping")
+    name = mapping.name
+    if not isinstance(name, str) or not name.strip() or len(name) > 200:
+        raise fail("name", "expected a non-empty string of at most 200 characters")
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate: no file could hold it
+        raise fail("name", "expected text (it holds a character no file can store)") from None
+    if mapping.mode not in MODES:
+        raise fail("mode", f"expected one of {', '.join(MODES)}, got {_shown(mapping.mode)}")
+    if not isinstance(mapping.axes, tuple | list) or len(mapping.axes) > MAX_AXES:
+        raise fail("axes", f"expected a list of at most {MAX_AXES} axis tables")
+    axes = tuple(validate_axis(axis, f"axes[{i}]", source) for i, axis in enumerate(mapping.axes))
+    if not isinstance(mapping.buttons, dict):
+        raise fail("buttons", "expected a table")
+    buttons = {}
+    for action, button in mapping.buttons.items():
+        if action not in BUTTON_ACTIONS:
+            raise fail(f"buttons.{action}", f"unknown action; expected one of {', '.join(BUTTON_ACTIONS)}")
+        if isinstance(button, bool) or not isinstance(button, int) or not 0 <= button < 256:
+            raise fail(f"buttons.{action}", f"expected a button number 0..255, got {_shown(button)}")
+        buttons[action] = button
+    return Mapping(name.strip(), mapping.mode, axes, buttons)
+
+
+def loads_mapping(text: str, source: str = "<mapping>") -> Mapping:
+    """Parse and validate mapping TOML; every problem names `source` and the field.
+
+    Raises MappingError and nothing else, whatever `text` holds.
+    """
+    fail = _failer(source)
     if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
         raise MappingError(f"{source}: larger than {MAX_FILE_BYTES // 1024} KiB, not a mapping")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MappingError(f"{source}: not valid TOML: {exc}") from exc
+    except RecursionError:  # tomllib recurses per nesting level: "a = [[[[..." a few KiB deep
+        raise MappingError(f"{source}: not valid TOML: nested too deeply for a mapping") from None
+    except ValueError as exc:  # int() refuses more than sys.get_int_max_str_digits() digits
+        if "digits" in str(exc):
+            raise MappingError(f"{source}: not valid TOML: a number with too many digits") from None
+        raise MappingError(f"{source}: not valid TOML: {' '.join(str(exc).split())}") from None
     unknown = set(doc) - {"name", "mode", "axes", "buttons"}
     if unknown:
         raise fail(sorted(unknown)[0], "unknown key")
-    name = doc.get("name", "Unnamed")
-    if not isinstance(name, str) or not name.strip() or len(name) > 200:
-        raise fail("name", "expected a non-empty string of at most 200 characters")
-    mode = doc.get("mode", "position")
-    if mode not in MODES:
-        raise fail("mode", f"expected one of {', '.join(MODES)}, got {mode!r}")
     raw_axes = doc.get("axes", [])
     if not isinstance(raw_axes, list) or len(raw_axes) > MAX_AXES:
         raise fail("axes", f"expected a list of at most {MAX_AXES} axis tables")
@@ -288,43 +374,25 @@ def loads_mapping(text: str, source: str = "<mapping>") -> Mapping:
             raise fail(f"{where}.{sorted(unknown)[0]}", "unknown key")
         dof_name = entry.get("dof", "none")
         if dof_name != "none" and dof_name not in DOF_NAMES:
-            raise fail(f"{where}.dof", f"expected none or one of {', '.join(DOF_NAMES)}, got {dof_name!r}")
-
-        def number(key: str, default: float, lo: float, hi: float, entry: dict = entry, where: str = where) -> float:
-            value = entry.get(key, default)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not lo <= value <= hi:
-                raise fail(f"{where}.{key}", f"expected a number in [{lo:g}, {hi:g}], got {value!r}")
-            return float(value)
-
-        def flag(key: str, entry: dict = entry, where: str = where) -> bool:
-            value = entry.get(key, False)
-            if not isinstance(value, bool):
-                raise fail(f"{where}.{key}", f"expected true or false, got {value!r}")
-            return value
-
-        centre = entry.get("centre")
+            raise fail(f"{where}.dof", f"expected none or one of {', '.join(DOF_NAMES)}, got {_shown(dof_name)}")
+        # Raw values as read; validate_mapping checks their types and ranges.
         axes.append(
             AxisMap(
                 dof=None if dof_name == "none" else DOF_NAMES.index(dof_name),
-                invert=flag("invert"),
-                gain=number("gain", 1.0, 0.0, MAX_GAIN),
-                dead_zone=number("dead_zone", 0.05, 0.0, MAX_DEAD_ZONE),
-                expo=number("expo", 0.0, 0.0, 1.0),
-                pedal=flag("pedal"),
-                centre=None if centre is None else number("centre", 0.0, -1.0, 1.0),
+                invert=entry.get("invert", False),
+                gain=entry.get("gain", 1.0),
+                dead_zone=entry.get("dead_zone", 0.05),
+                expo=entry.get("expo", 0.0),
+                pedal=entry.get("pedal", False),
+                centre=entry.get("centre"),
             )
         )
-    raw_buttons = doc.get("buttons", {})
-    if not isinstance(raw_buttons, dict):
+    buttons = doc.get("buttons", {})
+    if not isinstance(buttons, dict):
         raise fail("buttons", "expected a table")
-    buttons = {}
-    for action, button in raw_buttons.items():
-        if action not in BUTTON_ACTIONS:
-            raise fail(f"buttons.{action}", f"unknown action; expected one of {', '.join(BUTTON_ACTIONS)}")
-        if isinstance(button, bool) or not isinstance(button, int) or not 0 <= button < 256:
-            raise fail(f"buttons.{action}", f"expected a button number 0..255, got {button!r}")
-        buttons[action] = button
-    return Mapping(name.strip(), mode, tuple(axes), buttons)
+    return validate_mapping(
+        Mapping(doc.get("name", "Unnamed"), doc.get("mode", "position"), tuple(axes), buttons), source
+    )
 
 
 def dumps_mapping(mapping: Mapping) -> str:

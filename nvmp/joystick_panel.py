@@ -16,7 +16,7 @@ from nvmp.dofs import DOF_NAMES
 from nvmp.gui_events import user_only
 from nvmp.joystick import JoystickService
 from nvmp.joystick_device import DeviceInfo, DeviceState
-from nvmp.joystick_mapping import BUTTON_ACTIONS, MODES, PRESETS, Mapping
+from nvmp.joystick_mapping import BUTTON_ACTIONS, MODES, PRESETS, Mapping, validate_mapping
 from nvmp.session import Session
 
 NO_DEVICE = "none"
@@ -123,30 +123,50 @@ class JoystickPanel:
         self._show_mapping(force=True)
 
     # ---- mapping edits -------------------------------------------------------------------------
-    def _edit(self, **changes: object) -> None:
+    # viser does not range-check what a client sends (a slider can send NaN, a dropdown any
+    # string), so every edit goes through validate_mapping: an invalid one is refused with one
+    # message and the controls show the mapping in use again.
+    def _change(self, build: Callable[[Mapping], Mapping], missing_device_message: bool = False) -> bool:
+        """Apply `build(mapping in use)` if the result is valid; False if refused."""
         mapping = self._mapping()
         if mapping is None:
-            self._notify("Joystick", "select a device first", True)
-            return
-        self.session.set_joystick_mapping(replace(mapping, **changes))
+            if missing_device_message:
+                self._notify("Joystick", "select a device first", True)
+            return False
+        try:
+            edited = validate_mapping(build(mapping), source="this edit")
+        except (ValueError, TypeError, KeyError, IndexError) as exc:  # MappingError is a ValueError
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            self._notify("Mapping edit refused", f"{reason}; the previous value is kept", True)
+            self._show_mapping(force=True)
+            return False
+        self.session.set_joystick_mapping(edited)
+        return True
+
+    def _edit(self, **changes: object) -> None:
+        self._change(lambda mapping: replace(mapping, **changes), missing_device_message=True)
 
     def _apply_preset(self) -> None:
-        if self._mapping() is None:
-            self._notify("Joystick", "select a device first", True)
-            return
-        self.session.set_joystick_mapping(PRESETS[self.preset.value])
-        self._show_mapping(force=True)
+        def build(mapping: Mapping) -> Mapping:
+            if self.preset.value not in PRESETS:
+                raise ValueError(f"no preset {self.preset.value!r}")
+            return PRESETS[self.preset.value]
+
+        if self._change(build, missing_device_message=True):
+            self._show_mapping(force=True)
 
     def _axis_index(self) -> int:
+        """The axis being edited; ValueError for a value the dropdown never offered."""
+        if self.axis.value not in self.axis.options:
+            raise ValueError(f"no {self.axis.value!r} to edit")
         return int(self.axis.value.split()[1])
 
     def _edit_axis(self) -> None:
-        mapping = self._mapping()
-        if mapping is None:
-            return
-        dof = None if self.drives.value == NO_DOF else DOF_NAMES.index(self.drives.value)
-        self.session.set_joystick_mapping(
-            mapping.with_axis(
+        def build(mapping: Mapping) -> Mapping:
+            if self.drives.value != NO_DOF and self.drives.value not in DOF_NAMES:
+                raise ValueError(f"no DOF {self.drives.value!r}")
+            dof = None if self.drives.value == NO_DOF else DOF_NAMES.index(self.drives.value)
+            return mapping.with_axis(
                 self._axis_index(),
                 dof=dof,
                 invert=bool(self.invert.value),
@@ -155,14 +175,17 @@ class JoystickPanel:
                 dead_zone=float(self.dead_zone.value),
                 expo=float(self.expo.value),
             )
-        )
+
+        self._change(build)
 
     def _edit_button(self, action: str) -> None:
-        mapping = self._mapping()
-        if mapping is None:
-            return
-        value = self.buttons[action].value
-        self.session.set_joystick_mapping(mapping.with_button(action, None if value == NO_BUTTON else int(value)))
+        def build(mapping: Mapping) -> Mapping:
+            value = self.buttons[action].value
+            if value != NO_BUTTON and not (isinstance(value, str) and value.isdecimal()):
+                raise ValueError(f"{action} button: no button {value!r}")
+            return mapping.with_button(action, None if value == NO_BUTTON else int(value))
+
+        self._change(build)
 
     def _save(self) -> None:
         mapping, device = self._mapping(), self.session.joystick_device
@@ -171,8 +194,8 @@ class JoystickPanel:
             return
         try:
             path = self.service.save_mapping(device, mapping)
-        except OSError as exc:
-            self._notify("Mapping not saved", str(exc), True)
+        except (OSError, ValueError) as exc:  # ValueError: MappingError, a mapping that is not valid
+            self._notify("Mapping not saved", " ".join(str(exc).split()) or type(exc).__name__, True)
             return
         self._notify("Mapping saved", f"{mapping.name} for {device.name} in {path}", False)
 
@@ -180,9 +203,11 @@ class JoystickPanel:
         mapping = self._mapping()
         if mapping is None:
             return
-        axis = mapping.axis(self._axis_index())
         self._syncing = True
         try:
+            if self.axis.value not in self.axis.options:
+                self.axis.value = "axis 0"  # a value the dropdown never offered
+            axis = mapping.axis(self._axis_index())
             self.drives.value = NO_DOF if axis.dof is None else DOF_NAMES[axis.dof]
             self.invert.value, self.pedal.value = axis.invert, axis.pedal
             self.gain.value, self.dead_zone.value, self.expo.value = axis.gain, axis.dead_zone, axis.expo
@@ -201,9 +226,11 @@ class JoystickPanel:
             self.mode.value = mapping.mode
             if mapping.name in PRESETS:
                 self.preset.value = mapping.name
+            elif self.preset.value not in PRESETS:
+                self.preset.value = next(iter(PRESETS))
             n_axes = min(MAX_EDIT_AXES, max(1, device.axes if device else len(mapping.axes)))
             self.axis.options = tuple(f"axis {i}" for i in range(n_axes))
-            if self._axis_index() >= n_axes:
+            if self.axis.value not in self.axis.options:
                 self.axis.value = "axis 0"
             n_buttons = device.buttons if device else 0
             for action, handle in self.buttons.items():

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+import re
+import socket
+import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +16,7 @@ from hypothesis import strategies as st
 
 from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 from nvmp.joystick import JoystickService
-from nvmp.joystick_device import ScriptedBackend
+from nvmp.joystick_device import DeviceInfo, ScriptedBackend
 from nvmp.joystick_mapping import (
     PRESETS,
     AxisMap,
@@ -24,6 +29,8 @@ from nvmp.joystick_mapping import (
     loads_mapping,
     preset_for,
     shape_axis,
+    validate_axis,
+    validate_mapping,
 )
 from nvmp.platform import Platform
 from nvmp.session import JOYSTICK_HOLD_S, RETURN_SPEED, Session, Simulation
@@ -157,6 +164,10 @@ def test_presets_round_trip_through_the_file_format(name):
         ("name = 5", "name: expected a non-empty string"),
         ("speed = 1", "speed: unknown key"),
         ("[[axes", "not valid TOML"),
+        ("name = " + "[" * 5000 + "]" * 5000, "not valid TOML: nested too deeply"),
+        ("name = " + "{a=" * 15000 + "1" + "}" * 15000, "not valid TOML: nested too deeply"),
+        ("[buttons]\npark = " + "9" * 5000, "not valid TOML: a number with too many digits"),
+        ("[[axes]]\ngain = " + "9" * 4000, "axes[0].gain: expected a number in [0, 2], got 999"),
     ],
 )
 def test_bad_mapping_files_name_the_field(text, message):
@@ -164,10 +175,27 @@ def test_bad_mapping_files_name_the_field(text, message):
         loads_mapping(text, source="mine.toml")
     assert str(err.value).startswith("mine.toml: ")
     assert message in str(err.value)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 200  # one line, a 4000-digit value cut short
+
+
+# tomllib recurses once per nesting level (RecursionError a few KiB deep) and int() refuses
+# more than 4300 digits (ValueError): plain text of 400 characters never reaches either.
+_deep_nesting = st.builds(
+    lambda key, opener, n, closed: f"{key} = " + opener * n + ("1" + "}" * n if opener == "{a=" else "]" * n) * closed,
+    st.sampled_from(["a", "name"]),
+    st.sampled_from(["[", "{a="]),
+    st.integers(1, 20_000),
+    st.booleans(),
+)
+_huge_integers = st.builds(
+    lambda where, digits: where + digits,
+    st.sampled_from(["[buttons]\npark = ", "[[axes]]\ngain = ", "name = ", "[[axes]]\ncentre = -"]),
+    st.text("0123456789", min_size=1, max_size=6000),
+)
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.text(max_size=400))
+@given(st.one_of(st.text(max_size=400), _deep_nesting, _huge_integers))
 def test_mapping_parser_never_fails_other_than_mapping_error(text):
     try:
         mapping = loads_mapping(text)
@@ -198,6 +226,64 @@ _axis_maps = st.builds(
 def test_any_mapping_round_trips(name, mode, axes, buttons):
     mapping = Mapping(name, mode, tuple(axes), buttons)
     assert loads_mapping(dumps_mapping(mapping)) == mapping
+
+
+# ---- validation shared by the file parser and the GUI's edits ------------------------------
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"gain": math.nan}, "axes[1].gain: expected a number in [0, 2], got nan"),
+        ({"gain": math.inf}, "axes[1].gain: expected a number in [0, 2], got inf"),
+        ({"gain": -0.1}, "axes[1].gain: expected a number in [0, 2], got -0.1"),
+        ({"dead_zone": 5.0}, "axes[1].dead_zone: expected a number in [0, 0.9], got 5.0"),
+        ({"expo": -3.0}, "axes[1].expo: expected a number in [0, 1], got -3.0"),
+        ({"centre": 1.5}, "axes[1].centre: expected a number in [-1, 1], got 1.5"),
+        ({"dof": 6}, "axes[1].dof: expected none or one of roll"),
+        ({"invert": "yes"}, "axes[1].invert: expected true or false"),
+    ],
+)
+def test_validate_mapping_refuses_out_of_range_axes(changes, message):
+    mapping = PRESETS["Generic 2-axis stick"].with_axis(1, **changes)
+    with pytest.raises(MappingError, match=re.escape(f"this edit: {message}")):
+        validate_mapping(mapping, source="this edit")
+    if not {"dof", "invert"} & set(changes):  # numbers: the file parser applies the very same checks
+        with pytest.raises(MappingError, match=re.escape(f"mine.toml: {message}")):
+            loads_mapping(dumps_mapping(mapping), source="mine.toml")
+
+
+def test_validate_mapping_accepts_and_cleans_valid_mappings():
+    assert validate_mapping(PRESETS["Gamepad"]) == PRESETS["Gamepad"]
+    clean = validate_mapping(Mapping(" mine ", "rate", (AxisMap(ROLL, gain=2, dead_zone=0, expo=1, centre=-1),)))
+    assert clean.name == "mine" and clean.axes[0] == AxisMap(ROLL, gain=2.0, dead_zone=0.0, expo=1.0, centre=-1.0)
+    assert type(clean.axes[0].gain) is float
+    for bad, where in [
+        (Mapping("x", "warp"), "mode"),
+        (Mapping("", "position"), "name"),
+        (Mapping("\ud800", "position"), "name"),  # a lone surrogate no file can hold
+        (Mapping("x", buttons={"park": 256}), "buttons.park"),
+        (Mapping("x", buttons={"fire": 1}), "buttons.fire"),
+        (Mapping("x", axes=(AxisMap(),) * 65), "axes"),
+    ]:
+        with pytest.raises(MappingError, match=f"<mapping>: {re.escape(where)}: "):
+            validate_mapping(bad)
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**400), 10**400)))
+def test_validate_axis_accepts_a_gain_exactly_when_it_is_in_range(value):
+    ok = 0.0 <= value <= 2.0
+    try:
+        axis = validate_axis(AxisMap(ROLL, gain=value))
+    except MappingError as exc:
+        assert not ok and "gain" in str(exc)
+    else:
+        assert ok and axis.gain == float(value)
+
+
+def test_a_non_finite_command_drives_nothing_even_unvalidated():
+    # Defence in depth below validation: NaN gain commands nothing instead of poisoning the pose.
+    commands = dof_commands(Mapping("x", axes=(AxisMap(ROLL, gain=math.nan), AxisMap(PITCH))), (0.5, 0.5))
+    assert commands[ROLL] == 0.0 and commands[PITCH] == pytest.approx((0.5 - 0.05) / 0.95)
 
 
 def test_file_stem_is_a_safe_file_name():
@@ -421,3 +507,272 @@ def test_joystick_commands_go_through_scaling():
     run(sim, service, 4.0)
     assert session.last.violated and session.last.cycles > 0
     assert P.is_legal(session.last.dofs)
+
+
+# ---- claim races ----------------------------------------------------------------------------
+def unplug_while_loading(service, backend, stick):
+    """Make claim()'s file read the moment the poll thread sees the device vanish."""
+    load = service.load_mapping
+
+    def unplugged_meanwhile(device):
+        backend.unplug(stick)
+        service.poll_once()
+        return load(device)
+
+    service.load_mapping = unplugged_meanwhile
+
+
+def test_a_device_unplugged_while_its_mapping_loads_is_not_attached():
+    backend, service, sim, session = make()
+    settle(sim, service, session)
+    session.set_dof(ROLL, 0.3)
+    settle(sim, service, session)
+    stick = backend.plug("Test stick", axes=2)
+    service.poll_once()
+    unplug_while_loading(service, backend, stick)
+    with pytest.raises(LookupError, match="no longer connected"):
+        service.claim(session, stick)
+    assert service.holder(stick) is None and session.joystick_device is None
+    run(sim, service, 10.0)
+    assert session.machine_state == "keyboard"  # still the trainee's keyboard, holding its pose
+    assert session.pose[ROLL] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_the_device_in_use_unplugged_while_reselected_holds_then_returns_to_neutral():
+    backend, service, sim, session = make()
+    stick = backend.plug("Test stick", axes=2)
+    service.poll_once()
+    settle(sim, service, session)
+    service.claim(session, stick)
+    backend.set_axis(stick, 1, -0.6)
+    run(sim, service, 2.0)
+    pitched = session.pose.copy()
+    assert pitched[PITCH] > 0.1
+    unplug_while_loading(service, backend, stick)
+    with pytest.raises(LookupError, match="no longer connected"):
+        service.claim(session, stick)  # the tab selects it again: the device goes meanwhile
+    assert session.joystick_device is None and "unplugged" in session.notices[-1]
+    run(sim, service, JOYSTICK_HOLD_S * 0.8)
+    np.testing.assert_allclose(session.pose, pitched, atol=1e-12)  # holds...
+    run(sim, service, 6.0)
+    np.testing.assert_allclose(session.pose, P.neutral, atol=1e-12)  # ...then returns to neutral
+
+
+def test_a_release_while_the_mapping_loads_cancels_the_claim():
+    backend, service, sim, closing = make()
+    other = sim.add(Session(P))
+    stick = backend.plug("Test stick")
+    service.poll_once()
+    load = service.load_mapping
+
+    def tab_closed_meanwhile(device):
+        service.release(closing)  # the server's disconnect handler, on another thread
+        return load(device)
+
+    service.load_mapping = tab_closed_meanwhile
+    with pytest.raises(LookupError, match="released"):
+        service.claim(closing, stick)
+    assert service.holder(stick) is None and closing.joystick_device is None
+    service.load_mapping = load
+    service.claim(other, stick)  # the device is free for another tab
+    assert service.holder(stick) is other
+
+
+def test_a_failing_mapping_load_leaves_no_claim():
+    backend, service, sim, first = make()
+    second = sim.add(Session(P))
+    stick = backend.plug("Test stick")
+    service.poll_once()
+
+    def broken(device):
+        raise RuntimeError("disk on fire")
+
+    load, service.load_mapping = service.load_mapping, broken
+    with pytest.raises(RuntimeError):
+        service.claim(first, stick)
+    assert service.holder(stick) is None and first.joystick_device is None
+    service.load_mapping = load
+    service.claim(second, stick)
+    assert service.holder(stick) is second
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("name = " + "[" * 5000 + "]" * 5000, "nested too deeply"),
+        ("[buttons]\npark = " + "9" * 5000, "a number with too many digits"),
+        ("name = 'x'\n" + "#" * 70_000, "larger than 64 KiB"),
+        (b"name = '\xff'", "not UTF-8 text (byte 8)"),
+    ],
+)
+def test_a_hostile_mapping_file_is_ignored_with_a_notice_and_the_preset_drives(tmp_path, text, reason):
+    backend, service, sim, session = make(tmp_path)
+    other = sim.add(Session(P))
+    path = tmp_path / "Test-stick.toml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    stick = backend.plug("Test stick", axes=2)
+    service.poll_once()
+    settle(sim, service, session)
+    mapping = service.claim(session, stick)
+    assert mapping == PRESETS["Generic 2-axis stick"] and session.joystick.mapping == mapping
+    assert service.holder(stick) is session
+    notice = session.notices[-1]
+    assert notice.startswith("saved joystick mapping not used") and reason in notice and str(path) in notice
+    assert "\n" not in notice and len(notice) < 300
+    with pytest.raises(LookupError, match=f"trainee #{session.id}"):
+        service.claim(other, stick)
+    backend.set_axis(stick, 0, 1.0)  # and the preset drives: full right is the roll maximum
+    run(sim, service, 4.0)
+    assert session.pose[ROLL] == pytest.approx(P.dof_max[ROLL])
+
+
+# ---- saving ---------------------------------------------------------------------------------
+def test_concurrent_saves_never_leave_a_broken_file(tmp_path):
+    service = JoystickService(ScriptedBackend, mappings_dir=tmp_path)
+    device = DeviceInfo(0, "Gamepad", "g", 6, 8)
+    path = service.mapping_path(device)
+    one, two = PRESETS["Gamepad"], replace(PRESETS["Flight yoke"], name="y" * 150)
+    failures, reads, saves_done = [], [], threading.Event()
+
+    def saver(mapping):
+        for _ in range(100):
+            try:
+                service.save_mapping(device, mapping)
+            except Exception as exc:
+                failures.append(exc)
+
+    def reader():
+        while not saves_done.is_set():
+            try:
+                text = path.read_text(encoding="utf-8")
+            except FileNotFoundError:
+                assert not reads, "the file vanished after a save"
+                continue
+            try:
+                reads.append(loads_mapping(text))
+            except MappingError as exc:
+                failures.append(exc)
+
+    savers = [threading.Thread(target=saver, args=(m,)) for m in (one, two)]
+    watcher = threading.Thread(target=reader)
+    watcher.start()
+    for t in savers:
+        t.start()
+    for t in savers:
+        t.join()
+    saves_done.set()
+    watcher.join()
+    assert failures == []
+    assert reads and all(m in (one, two) for m in reads)
+    assert loads_mapping(path.read_text(encoding="utf-8")) in (one, two)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["Gamepad.toml"]  # no temp files left
+
+
+def test_a_failed_save_keeps_the_old_file_and_removes_its_temp_file(tmp_path, monkeypatch):
+    service = JoystickService(ScriptedBackend, mappings_dir=tmp_path)
+    device = DeviceInfo(0, "Gamepad", "g", 6, 8)
+    path = service.save_mapping(device, PRESETS["Gamepad"])
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        service.save_mapping(device, PRESETS["Flight yoke"])
+    monkeypatch.undo()
+    with pytest.raises(MappingError, match="axes.0..gain"):
+        service.save_mapping(device, PRESETS["Gamepad"].with_axis(0, gain=math.nan))
+    assert loads_mapping(path.read_text(encoding="utf-8")) == PRESETS["Gamepad"]
+    assert [p.name for p in tmp_path.iterdir()] == ["Gamepad.toml"]
+
+
+# ---- the panel's edit handlers, on a real viser server (no browser) ---------------------------
+@pytest.fixture
+def panel():
+    import viser
+
+    from nvmp.joystick_panel import JoystickPanel
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    backend, service, sim, session = make()
+    notices = []
+    panel = JoystickPanel(server.gui, session, service, lambda title, body, error: notices.append((title, body)))
+    stick = backend.plug("Test stick", axes=2)
+    service.poll_once()
+    settle(sim, service, session)
+    service.claim(session, stick)
+    panel._show_mapping(force=True)
+    try:
+        yield panel, backend, service, sim, session, stick, notices
+    finally:
+        server.stop()
+
+
+def client_sends(handle, value):
+    """What viser does with a client's GuiUpdateMessage before the callback: store it, unchecked."""
+    handle._impl.value = value
+
+
+@pytest.mark.parametrize(
+    ("control", "value", "field"),
+    [
+        ("gain", math.nan, "gain"),
+        ("gain", math.inf, "gain"),
+        ("dead_zone", 5.0, "dead_zone"),
+        ("expo", -3.0, "expo"),
+    ],
+)
+def test_the_panel_refuses_an_out_of_range_edit_and_keeps_the_previous_value(panel, control, value, field):
+    panel, backend, service, sim, session, stick, notices = panel
+    before = session.joystick.mapping
+    client_sends(getattr(panel, control), value)
+    panel._edit_axis()
+    assert session.joystick.mapping is before  # unchanged
+    assert len(notices) == 1 and notices[0][0] == "Mapping edit refused"
+    assert f"axes[0].{field}: expected a number" in notices[0][1] and "\n" not in notices[0][1]
+    assert getattr(panel, control).value == getattr(before.axes[0], field)  # the control shows it again
+    backend.set_axis(stick, 0, 1.0)
+    run(sim, service, 4.0)
+    assert np.isfinite(session.pose).all() and session.pose[ROLL] == pytest.approx(P.dof_max[ROLL])
+
+
+def test_the_panel_applies_a_valid_edit_and_refuses_unoffered_options(panel):
+    panel, backend, service, sim, session, stick, notices = panel
+    client_sends(panel.gain, 0.5)
+    panel._edit_axis()
+    assert notices == [] and session.joystick.mapping.axes[0].gain == 0.5
+    for handle, value, edit in [
+        (panel.mode, "warp", lambda: panel._edit(mode=panel.mode.value)),
+        (panel.drives, "spin", panel._edit_axis),
+        (panel.axis, "axis 99", panel._edit_axis),
+        (panel.buttons["park"], "9" * 5000, lambda: panel._edit_button("park")),
+        (panel.buttons["park"], "300", lambda: panel._edit_button("park")),
+        (panel.preset, "Rocket", panel._apply_preset),
+    ]:
+        client_sends(handle, value)
+        edit()
+        assert notices[-1][0] == "Mapping edit refused", value
+        assert handle.value != value  # the control shows the mapping in use again
+    assert len(notices) == 6
+    assert session.joystick.mapping.axes[0].gain == 0.5 and session.joystick.mapping.mode == "position"
+    backend.set_axis(stick, 0, 1.0)
+    run(sim, service, 4.0)
+    assert session.pose[ROLL] == pytest.approx(P.neutral[ROLL] + 0.5 * (P.dof_max[ROLL] - P.neutral[ROLL]))
+
+
+def test_the_panel_reports_a_save_that_fails_in_one_message(panel, tmp_path):
+    panel, backend, service, sim, session, stick, notices = panel
+    panel._save()  # this server has no mappings folder
+    assert notices[-1] == ("Mapping not saved", "this server was started without a joystick mappings folder")
+    service.mappings_dir = tmp_path
+    session.set_joystick_mapping(session.joystick.mapping.with_axis(0, gain=math.nan))  # not through the panel
+    panel._save()
+    assert notices[-1][0] == "Mapping not saved" and "axes[0].gain" in notices[-1][1]
+    assert list(tmp_path.iterdir()) == []
+    session.set_joystick_mapping(PRESETS["Gamepad"])
+    panel._save()
+    assert notices[-1][0] == "Mapping saved"
+    assert loads_mapping((tmp_path / "Test-stick.toml").read_text(encoding="utf-8")) == PRESETS["Gamepad"]
