@@ -526,6 +526,17 @@ class Simulation:
         # only its output would stop the pose dead at the limit (an acceleration spike) and let
         # the internal pose run on past it.
         target = np.where(bypass[:, None], target, np.clip(target, p.dof_min, p.dof_max))
+        # A target that is not finite (a bug in any source) holds the pose: NaN in the limiter's
+        # state would freeze the platform for good.
+        broken = ~np.isfinite(target).all(axis=1)
+        if broken.any():
+            target[broken] = pose[broken]
+            for i in np.flatnonzero(broken):
+                s = sessions[i]
+                with s.lock:
+                    if not np.isfinite(s.target).all():  # the keyboard's own target: held from here
+                        s.target = np.clip(pose[i], p.dof_min, p.dof_max)
+                    s.notices.append("the input gave a pose that is not a number; holding")
         new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
         commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
         shown = commanded.copy()

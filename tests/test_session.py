@@ -240,3 +240,17 @@ def test_after_rising_a_playing_ride_is_followed_at_full_speed():
     assert s.mode == "normal" and s.speed == 1.0
     rolls = np.array([r[0].commanded[ROLL] for r in settle(sim, 300)])
     assert np.abs(np.diff(rolls)).max() / DT > 0.44
+
+
+def test_a_non_finite_target_holds_the_pose_with_a_notice_and_the_platform_recovers():
+    sim, (s,) = sim_with()
+    settle(sim, 400)
+    s.set_dof(ROLL, 0.1)
+    settle(sim, 120)
+    s.target = np.full(6, np.nan)  # a bug in some input source
+    reports = settle(sim, 5)
+    assert np.all(np.isfinite(s.pose)) and s.notices
+    assert reports[-1][0].dofs[ROLL] == pytest.approx(0.1, abs=1e-6)
+    s.set_dof(ROLL, 0.0)
+    settle(sim, 120)
+    assert s.pose[ROLL] == pytest.approx(0.0, abs=1e-9)
