@@ -362,11 +362,9 @@ def _solve(a: np.ndarray, b: np.ndarray, a0_inv: np.ndarray, det0: float) -> tup
     m = np.empty((6, 7, n))
     m[:, :6] = (a0_inv @ a.reshape(6, -1)).reshape(6, 6, n)
     m[:, 6] = a0_inv @ b
-    det = np.ones(n)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for k in range(6):
             pivot = m[k, k]
-            det *= pivot
             m[k, k + 1 :] /= pivot
             m[k + 1 :, k + 1 :] -= m[k + 1 :, k, None] * m[k, None, k + 1 :]
         f = np.empty((6, n))
