@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import math
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -113,6 +114,9 @@ class TraineePanel:
         self._last_panel = self._last_timing = 0.0
         self._last_danger = self._last_violated = None
         self._texts: dict[str, str] = {}
+        # The Record button (a viser thread) and a joystick's record button (the joystick thread)
+        # may toggle at the same moment: one toggle at a time, or two recorders would start.
+        self._record_lock = threading.Lock()
         self._syncing = False
         self._shown_target = session.target.copy()
 
@@ -290,6 +294,10 @@ class TraineePanel:
         self.session.ride("seek", float(self.seek.value))
 
     def toggle_recording(self) -> None:
+        with self._record_lock:
+            self._toggle_recording()
+
+    def _toggle_recording(self) -> None:
         if self.session.recorder is None:
             if self.recordings is None:
                 self._notify("Recording unavailable", "this server was started without a recordings folder")
