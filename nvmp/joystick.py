@@ -142,7 +142,11 @@ class JoystickService:
             if state is None:
                 continue
             states[instance_id] = state
-            for action in session.feed_joystick(state):
+            with self._lock:  # released meanwhile (a tab closed, another device chosen): not its input
+                if self._claims.get(instance_id) is not session:
+                    continue
+                actions = session.feed_joystick(state)
+            for action in actions:
                 self._act(session, action)
         for instance_id in {d for d in self._devices if d not in states}:
             state = backend.state(instance_id)  # unclaimed devices: for the live view only
