@@ -242,8 +242,9 @@ class MoogHost:
             self._enter("resetting", "reset requested")
 
     def disarm(self) -> None:
-        """Stop talking to the base; while it is engaged (or engaging) this parks instead."""
-        if self.phase in ("engaging", "ramp", "streaming"):
+        """Stop talking to the base; while it is engaged, engaging or parking this parks instead
+        (commands must go on until the base reports IDLE)."""
+        if self.phase in ("engaging", "ramp", "streaming", "parking"):
             self.park()
         else:
             self._enter("disarmed", "disarmed")

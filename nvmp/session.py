@@ -260,9 +260,13 @@ class Session:
             if device is None:
                 return
             self.joystick_lost = (self.sim_time, self.pose.copy())
+            effect = (
+                "the platform holds, then returns to neutral"
+                if self.machine_state == "joystick"
+                else f"the platform goes on in the {self.machine_state} machine state"
+            )
             self.notices.append(
-                f"Joystick {device.name!r} was unplugged: the platform holds, then returns to neutral. "
-                "Plug it back in and select it to continue."
+                f"Joystick {device.name!r} was unplugged: {effect}. Plug it back in and select it to continue."
             )
 
     def feed_joystick(self, state: DeviceState) -> list[str]:
