@@ -33,10 +33,13 @@ previous command: never a jump), rounded to float32 as the base will read it, an
 it is legal AND the platform could still stop from it, braking at the acceleration limits, through
 legal poses. Otherwise the gate brakes along the stopping path checked on the previous frame,
 which by induction is legal; so a target whose path leaves the legs stops at the boundary instead
-of crossing it. The step spans the real time since the previous command (one to two periods): a
-command sent late moves correspondingly further, so velocity and acceleration hold per second of
-the base's time, not only per command. A command asked for less than half a period after the
-previous one is not sent.
+of crossing it. No two commands go out within one period. A late command moves as far as the
+limits allow over the real time since the previous one (up to two periods; a longer stall is not
+caught up) and keeps the velocity the base saw over that gap, so on a jittery clock the limits
+hold per second of the base's time rather than only per command; braking near a boundary does
+the same when that stays legal, and otherwise follows the verified per-period path (then a late
+command brakes harder in real time). The time a command takes to leave after its step is not
+known in advance, so the guarantee per real second is approximate to that delay.
 """
 
 from __future__ import annotations
@@ -130,11 +133,15 @@ class SafetyGate:
         self.target = pose.copy()
         return None
 
-    def _brake_step(self, pose: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One frame of braking every DOF toward rest at the (weaker) acceleration limit."""
-        step = self._brake * self.dt
+    def _brake_step(
+        self, pose: np.ndarray, velocity: np.ndarray, dt: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One frame (of `dt`, default a period) of braking every DOF toward rest at the (weaker)
+        acceleration limit."""
+        dt = self.dt if dt is None else dt
+        step = self._brake * dt
         velocity = velocity - np.clip(velocity, -step, step)
-        return pose + velocity * self.dt, velocity
+        return pose + velocity * dt, velocity
 
     def _stopping_path(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Poses (k, 6) of braking from (pose, velocity) to rest (all of them: at most
@@ -153,28 +160,38 @@ class SafetyGate:
         nvmp = mi.from_moog(moog, self.revision, self._neutral_heave)
         return moog, nvmp, (nvmp - self.pose) / dt
 
-    def step(self, speed: float = 1.0, dt: float | None = None) -> tuple[np.ndarray, str]:
+    def step(self, speed: float = 1.0, elapsed: float | None = None) -> tuple[np.ndarray, str]:
         """Advance one command; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped').
 
-        `dt` is the real time since the previous command, taken as one to two periods (default:
-        one): a late command moves as far as the limits allow over the time that really passed.
+        `elapsed` is the real time since the previous command (default: one period; the host
+        never sends sooner). The command moves as far as the limits allow over that time, up to
+        two periods (a stall is not caught up), and the velocity kept is the one the base saw,
+        over the real gap.
         """
         p = self.platform
-        dt = self.dt if dt is None else min(max(float(dt), self.dt), 2.0 * self.dt)
+        elapsed = self.dt if elapsed is None else max(float(elapsed), self.dt)
+        dt = min(elapsed, 2.0 * self.dt)
         candidate, _ = limit_step(p, self.pose, self.velocity, self.target, dt, speed)
-        moog, pose, velocity = self._take(candidate, dt)
-        path = np.vstack([pose[None], self._stopping_path(pose, velocity)])
+        moog, pose, velocity = self._take(candidate, elapsed)
         verdict = "moved"
-        if not np.all(self.legal(path)):
-            # Brake: one step along the stopping path the previous frame verified, exactly (per
-            # nominal period; a late command only makes that braking gentler in real time).
-            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0], self.dt)
+        if not self._safe(pose, velocity):
             verdict = "braked"
+            # Brake over the real gap, if that pose and its own stopping path are legal (the
+            # same motion in the base's time); otherwise one step along the path the previous
+            # command verified, with its per-period velocity, which by induction stays legal
+            # (a late command then brakes harder in real time: the rare price of legality).
+            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity, dt)[0], elapsed)
+            if dt == self.dt or not self._safe(pose, velocity):
+                moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0], self.dt)
             if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
                 moog, pose, velocity = self.moog, self.pose, np.zeros(6)
                 verdict = "stopped"
         self.moog, self.pose, self.velocity = moog, pose, velocity
         return moog.copy(), verdict
+
+    def _safe(self, pose: np.ndarray, velocity: np.ndarray) -> bool:
+        """Legal, and so is every pose of braking to rest from it."""
+        return bool(np.all(self.legal(np.vstack([pose[None], self._stopping_path(pose, velocity)]))))
 
 
 class MoogHost:
@@ -292,9 +309,9 @@ class MoogHost:
         if self.phase == "disarmed":  # parked or reset just now
             return None
         self._take_desired(now, desired, desired_time)
-        if self.phase in ("ramp", "streaming") and now - self._t_command < 0.5 * self.gate.dt:
+        if self.phase in ("ramp", "streaming") and now - self._t_command < 0.999 * self.gate.dt:
             self.counters["too soon"] += 1
-            return None  # called faster than the rate: the gate's steps are per period
+            return None  # called faster than the rate: never two commands within a period
         word, moog = self._command(now)
         self.counters["sent"] += 1
         return mi.encode_command(word, moog)
@@ -369,10 +386,10 @@ class MoogHost:
         if phase == "engaging":
             return mi.ENGAGE, self._neutral_moog
         if phase in ("ramp", "streaming"):
-            elapsed = now - self._t_command  # the gate takes it as one to two periods
+            elapsed = now - self._t_command
             self._t_command = now
-            dt = self.gate.dt if not np.isfinite(elapsed) else elapsed  # the first command: one period
-            moog, verdict = self.gate.step(self.ramp_speed if phase == "ramp" else 1.0, dt)
+            elapsed = elapsed if np.isfinite(elapsed) else self.gate.dt  # the first command: one period
+            moog, verdict = self.gate.step(self.ramp_speed if phase == "ramp" else 1.0, elapsed)
             if verdict != "moved":
                 self.counters[verdict] += 1
             caught_up = np.max(np.abs(self.gate.target - self.gate.pose)) < CAUGHT_UP

@@ -297,17 +297,19 @@ class MoogOutput:
     def close(self, park_timeout: float = PARK_ON_EXIT_S) -> None:
         """Stop; an engaged base is parked first (up to `park_timeout` s), never left to its
         watchdog. A second Ctrl+C during the wait interrupts it."""
-        if self.moving:
-            self.stop()
-            start = time.perf_counter()
-            while self.moving and self._thread.is_alive():
-                now = time.perf_counter()
-                if now - start > park_timeout or self.host.reply_age(now) > EXIT_SILENCE_S:
-                    break  # no base there (or it does not answer): nothing more to wait for
-                time.sleep(0.05)
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.sender.close()
+        try:
+            if self.moving:
+                self.stop()
+                start = time.perf_counter()
+                while self.moving and self._thread.is_alive():
+                    now = time.perf_counter()
+                    if now - start > park_timeout or self.host.reply_age(now) > EXIT_SILENCE_S:
+                        break  # no base there (or it does not answer): nothing more to wait for
+                    time.sleep(0.05)
+        finally:  # also after a second Ctrl+C in the wait
+            self._stop.set()
+            self._thread.join(timeout=2)
+            self.sender.close()
 
 
 class NetworkRoles:
@@ -348,6 +350,12 @@ class NetworkRoles:
             self.output.forget(session)  # parks if this tab was armed
 
     def close(self) -> None:
-        for role in (self.moog_base, self.frames, self.output):
-            if role is not None:
-                role.close()
+        # The output first: while it parks a base (possibly this server's own virtual one) the
+        # listeners are still there to answer it.
+        try:
+            if self.output is not None:
+                self.output.close()
+        finally:
+            for role in (self.moog_base, self.frames):
+                if role is not None:
+                    role.close()

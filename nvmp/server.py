@@ -421,13 +421,15 @@ class App:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2)
-        if self.joystick is not None:
-            self.joystick.stop()
-        self.network.close()
-        for view in self.views:  # nothing a trainee recorded is lost on shutdown
+        for view in self.views:  # nothing a trainee recorded is lost on shutdown: first of all
             if view.session.recorder is not None:
                 view.session.stop_recording()
-        self.server.stop()
+        try:
+            if self.joystick is not None:
+                self.joystick.stop()
+            self.network.close()  # parks an engaged motion base first (a second Ctrl+C cuts it short)
+        finally:
+            self.server.stop()
 
 
 def serve(platform: Platform, host: str, port: int, **options: object) -> int:

@@ -96,6 +96,7 @@ class Session:
         # A new trainee's platform starts settled and rises to neutral, as the hardware does.
         self.pose = self.platform.park.copy()
         self.start_row = rest_row(self.platform, self.pose)  # the telemetry "before" the first frame
+        self.target_broken = False  # the input's target is not finite (held; reported once)
         self.velocity = np.zeros(6)
         self.target = self.platform.neutral.copy()  # what the keyboard inputs ask for
         self.speed = RETURN_SPEED
@@ -525,22 +526,25 @@ class Simulation:
         if demo:
             times = np.array([sessions[i].sim_time + sessions[i].demo_phase for i in demo])
             target[demo] = demo_pose(p, times)
+        # A target that is not finite (a bug in any source; inf as much as NaN) holds the pose:
+        # NaN in the limiter's state would freeze the platform for good, and inf clamped would
+        # drive it to a limit.
+        broken = ~np.isfinite(target).all(axis=1)
+        if broken.any():
+            target[broken] = pose[broken]
+        for i in np.flatnonzero(broken != [s.target_broken for s in sessions]):
+            s = sessions[i]
+            with s.lock:
+                s.target_broken = bool(broken[i])  # one notice per spell, not one per frame
+                if s.target_broken:
+                    if not np.isfinite(s.target).all():  # the keyboard's own target: held from here
+                        s.target = np.clip(pose[i], p.dof_min, p.dof_max)
+                    s.notices.append(f"the {s.machine_state} input gave a pose that is not a finite number; holding")
         # Targets beyond the software limits (a ride file, a network stream: both may ask for
         # more) are clamped BEFORE the limiter, so it brakes toward the limit in time; clamping
         # only its output would stop the pose dead at the limit (an acceleration spike) and let
         # the internal pose run on past it.
         target = np.where(bypass[:, None], target, np.clip(target, p.dof_min, p.dof_max))
-        # A target that is not finite (a bug in any source) holds the pose: NaN in the limiter's
-        # state would freeze the platform for good.
-        broken = ~np.isfinite(target).all(axis=1)
-        if broken.any():
-            target[broken] = pose[broken]
-            for i in np.flatnonzero(broken):
-                s = sessions[i]
-                with s.lock:
-                    if not np.isfinite(s.target).all():  # the keyboard's own target: held from here
-                        s.target = np.clip(pose[i], p.dof_min, p.dof_max)
-                    s.notices.append("the input gave a pose that is not a number; holding")
         new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
         commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
         shown = commanded.copy()

@@ -251,6 +251,14 @@ def test_a_non_finite_target_holds_the_pose_with_a_notice_and_the_platform_recov
     reports = settle(sim, 5)
     assert np.all(np.isfinite(s.pose)) and s.notices
     assert reports[-1][0].dofs[ROLL] == pytest.approx(0.1, abs=1e-6)
+    assert len(s.notices) == 1  # one notice for the spell, not one a frame
+    s.set_dof(ROLL, 0.1)
+    settle(sim, 5)
+    s.target = np.array([np.inf, 0, 0, 0.2286, 0, 0])  # inf too: not driven to the limit
+    reports = settle(sim, 5)
+    assert len(s.notices) == 2
+    assert np.all(np.isfinite(s.pose)) and s.notices
+    assert reports[-1][0].dofs[ROLL] == pytest.approx(0.1, abs=1e-6)
     s.set_dof(ROLL, 0.0)
     settle(sim, 120)
     assert s.pose[ROLL] == pytest.approx(0.0, abs=1e-9)
