@@ -405,3 +405,33 @@ def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
     held = gate.target.copy()
     assert gate.accept(far) == "illegal"
     np.testing.assert_array_equal(gate.target, held)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.one_of(WIDE, st.just(P.neutral)), st.integers(5, 40), st.floats(0.0, 0.02)),
+        min_size=1,
+        max_size=6,
+    ),
+    st.integers(0, 2**31),
+)
+def test_on_a_jittery_clock_the_velocity_holds_per_real_second(segments, seed):
+    """Commands late by up to 20 ms (Python threads under load): the pose change between two
+    commands over the real time between them stays within the velocity limits, and every pose
+    sent is legal."""
+    rng = np.random.default_rng(seed)
+    host, t = engaged_host(ramp_speed=1.0)
+    times, packets = [], []
+    for target, frames, jitter in segments:
+        for _ in range(frames):
+            t += DT + jitter * rng.random()
+            packet = host.step(t, target, reply(mi.ENGAGED))
+            if packet is not None and mi.decode_command(packet).word == mi.NEW_POSITION:
+                times.append(t)
+                packets.append(packet)
+    poses = sent_poses(packets)
+    assert np.all(P.is_legal(poses))
+    if len(poses) > 1:
+        v = np.diff(poses, axis=0) / np.diff(times)[:, None]
+        assert np.all(v <= P.velocity_max + 1e-5) and np.all(v >= P.velocity_min - 1e-5)
