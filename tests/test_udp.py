@@ -242,8 +242,11 @@ def test_host_sequence_against_the_independent_fake_base():
     stream = np.array([d for w, d in got if w == peer.NEW_POSITION])
     # Independently of nvmp: Moog order roll, pitch, heave, surge, yaw, lateral; E11 heave about -0.2286.
     np.testing.assert_allclose(stream[-1], [0.04, 0, -0.2286, 0.02, 0, 0], atol=1e-6)
+    # No command moves further than the velocity limits allow over two periods: the host steps
+    # over the real time since its previous command (late ones further), never more than that.
     step = np.abs(np.diff(stream, axis=0)).max(axis=0)
-    assert np.all(step <= np.array([30, 30, 0, 0, 40, 0]) * math.pi / 180 / 60 + [0, 0, 0.3, 0.5, 0, 0.5] + 1e-6)
+    per_second = np.array([30, 30, 0, 0, 40, 0]) * math.pi / 180 + [0, 0, 0.3, 0.5, 0, 0.5]
+    assert np.all(step <= per_second * 2 / 60 + 1e-6)
 
 
 def test_host_parks_on_an_injected_fault_from_the_fake_base():
