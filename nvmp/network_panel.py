@@ -74,6 +74,7 @@ class NetworkPanel:
         if problem:
             self._notify("Not armed", problem, True)
         else:
+            self.token.value = ""  # the secret does not stay on the screen once used
             self._notify("Armed", "this platform's motion now goes to the motion base (STOP parks it)", False)
 
     def _stop(self) -> None:
@@ -84,6 +85,8 @@ class NetworkPanel:
         problem = self.output.reset(str(self.token.value))
         if problem:
             self._notify("Not reset", problem, True)
+        else:
+            self.token.value = ""
 
     def refresh(self) -> None:
         self._show_follow()

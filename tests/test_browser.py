@@ -464,6 +464,7 @@ def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_
         wait_for(lambda: panel.token.value == "op-secret", 10, "the token to reach the server")
         trainee.click_button("Arm: send this platform to the motion base")
         wait_for(lambda: app.output.status()["phase"] == "streaming", 15, "the output to stream")
+        assert box.input_value() == "" and panel.token.value == ""  # the token is not left on screen
         trainee.click_button("STOP: park the motion base")
         wait_for(lambda: app.output.status()["phase"] == "disarmed", 15, "the base to park")
         words = [w for w, _ in fake.received()]
