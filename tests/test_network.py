@@ -86,6 +86,24 @@ def engaged():
         base.close()
 
 
+@pytest.fixture
+def streaming():
+    """NVMP's host output armed for one platform and streaming to the independent fake base."""
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    output = MoogOutput(P, *fake.address, token="t")
+    source = Session(P)
+    roles = NetworkRoles(output=output)
+    loop = Loop(roles, source)
+    try:
+        loop.run(2.5)
+        output.arm(source, "t")
+        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+        yield SimpleNamespace(fake=fake, output=output, source=source, roles=roles, loop=loop)
+    finally:
+        output.close()
+        fake.close()
+
+
 def legal_all_along(poses) -> bool:
     return all(P.is_legal(p) for p in poses)
 
@@ -345,33 +363,22 @@ def test_arming_while_the_base_still_parks_after_a_closed_tab_says_why():
         fake.close()
 
 
-def test_the_output_never_sends_two_commands_closer_than_a_period():
-    fake = FakeBase(engage_packets=5, park_packets=3)
-    output = MoogOutput(P, *fake.address, token="t")
-    source = Session(P)
-    roles = NetworkRoles(output=output)
-    loop = Loop(roles, source)
-    try:
-        loop.run(2.5)
-        output.arm(source, "t")
-        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
-        # The loop catching up after a stall: a burst of frames in a few milliseconds.
-        for _ in range(5):
-            for _ in range(12):
-                result = loop.sim.step()
-                roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
-            loop.run(0.3)
-        # On the sender's clock: never two commands closer than one period.
-        sent = np.diff(np.array([t for t, _ in output.sent])[-80:])
-        assert sent.min() >= 1 / 60, sent.min()
-        # On the receiver's clock its own scheduling adds jitter (one datagram read late, the next
-        # on time), but over the bursts the rate stays one per period: a burst of 12 per stall
-        # would add ~55 commands to these 80.
-        received = np.array(fake.times)[-81:]
-        assert (received[-1] - received[0]) / 80 >= 0.97 / 60
-    finally:
-        output.close()
-        fake.close()
+def test_the_output_never_sends_two_commands_closer_than_a_period(streaming):
+    loop, roles, output = streaming.loop, streaming.roles, streaming.output
+    # The loop catching up after a stall: a burst of frames in a few milliseconds.
+    for _ in range(5):
+        for _ in range(12):
+            result = loop.sim.step()
+            roles.after_step(time.perf_counter(), result.sessions, [r.dofs for r in result.reports])
+        loop.run(0.3)
+    # On the sender's clock: never two commands closer than one period.
+    sent = np.diff(np.array([t for t, _ in output.sent])[-80:])
+    assert sent.min() >= 1 / 60, sent.min()
+    # On the receiver's clock its own scheduling adds jitter (one datagram read late, the next
+    # on time), but over the bursts the rate stays one per period: a burst of 12 per stall
+    # would add ~55 commands to these 80.
+    received = np.array(streaming.fake.times)[-81:]
+    assert (received[-1] - received[0]) / 80 >= 0.97 / 60
 
 
 def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard(engaged):
@@ -381,22 +388,11 @@ def test_the_base_keeps_time_when_its_tab_switches_to_the_keyboard(engaged):
     assert engaged.base.status()["state"] == "FAULT2"
 
 
-def test_shutting_down_parks_an_engaged_base_rather_than_leaving_it_to_its_watchdog():
-    fake = FakeBase(engage_packets=5, park_packets=3)
-    output = MoogOutput(P, *fake.address, token="t")
-    source = Session(P)
-    loop = Loop(NetworkRoles(output=output), source)
-    try:
-        loop.run(2.5)
-        output.arm(source, "t")
-        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
-        output.close()  # Ctrl+C: the loop has stopped offering poses
-        words = [w for w, _ in fake.received()]
-        assert words[-1] == PARK and fake.state == IDLE
-        assert output.status()["phase"] == "disarmed"
-    finally:
-        output.close()
-        fake.close()
+def test_shutting_down_parks_an_engaged_base_rather_than_leaving_it_to_its_watchdog(streaming):
+    streaming.output.close()  # Ctrl+C: the loop has stopped offering poses
+    words = [w for w, _ in streaming.fake.received()]
+    assert words[-1] == PARK and streaming.fake.state == IDLE
+    assert streaming.output.status()["phase"] == "disarmed"
 
 
 def test_shutting_down_with_no_base_answering_does_not_wait_for_a_park():
@@ -410,23 +406,11 @@ def test_shutting_down_with_no_base_answering_does_not_wait_for_a_park():
         assert time.perf_counter() - start < 4.0
 
 
-def test_persistent_errors_in_the_send_thread_end_in_a_plain_park(monkeypatch):
-    fake = FakeBase(engage_packets=5, park_packets=3)
-    output = MoogOutput(P, *fake.address, token="t")
-    source = Session(P)
-    loop = Loop(NetworkRoles(output=output), source)
-    try:
-        loop.run(2.5)
-        output.arm(source, "t")
-        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
+def test_persistent_errors_in_the_send_thread_end_in_a_plain_park(streaming, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug")
 
-        def broken(*args, **kwargs):
-            raise RuntimeError("a bug")
-
-        monkeypatch.setattr(output.host, "step", broken)
-        loop.until(lambda: fake.received()[-1][0] == PARK, 5, "a PARK")
-        assert output.status()["errors"] >= 30 and "a bug" in output.host.last_event
-    finally:
-        monkeypatch.undo()
-        output.close()
-        fake.close()
+    monkeypatch.setattr(streaming.output.host, "step", broken)
+    streaming.loop.until(lambda: streaming.fake.received()[-1][0] == PARK, 5, "a PARK")
+    assert streaming.output.status()["errors"] >= 30 and "a bug" in streaming.output.host.last_event
+    monkeypatch.undo()
