@@ -96,7 +96,8 @@ def streaming():
     loop = Loop(roles, source)
     try:
         loop.run(2.5)
-        output.arm(source, "t")
+        assert not fake.received()  # nothing leaves NVMP before the operator arms it
+        assert output.arm(source, "t") is None
         loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
         yield SimpleNamespace(fake=fake, output=output, source=source, roles=roles, loop=loop)
     finally:
@@ -226,23 +227,12 @@ def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
         base.close()
 
 
-def test_nvmp_host_against_an_independent_fake_base_parks_on_a_closed_tab():
-    fake = FakeBase(engage_packets=5, park_packets=3)
-    output = MoogOutput(P, *fake.address, token="t")
-    source = Session(P)
-    loop = Loop(NetworkRoles(output=output), source)
-    try:
-        loop.run(3.0)
-        assert not fake.received()  # nothing leaves NVMP before the operator arms it
-        output.arm(source, "t")
-        loop.until(lambda: output.status()["phase"] == "streaming", 10, "streaming")
-        output.forget(source)  # the armed tab closed
-        loop.until(lambda: output.status()["phase"] == "disarmed", 10, "park, then disarmed")
-        words = [w for w, _ in fake.received()]
-        assert words[0] == 170 and ENGAGE in words and NEW_POSITION in words and words[-1] == PARK
-    finally:
-        output.close()
-        fake.close()
+def test_nvmp_host_against_an_independent_fake_base_parks_on_a_closed_tab(streaming):
+    output = streaming.output
+    output.forget(streaming.source)  # the armed tab closed
+    streaming.loop.until(lambda: output.status()["phase"] == "disarmed", 10, "park, then disarmed")
+    words = [w for w, _ in streaming.fake.received()]
+    assert words[0] == 170 and ENGAGE in words and NEW_POSITION in words and words[-1] == PARK
 
 
 def test_network_frames_drive_any_number_of_tabs_and_a_silent_stream_holds():
