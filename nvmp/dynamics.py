@@ -142,10 +142,6 @@ class Dynamics:
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "body", combine((self.flying_frame, self.payload)))
 
-    def combined(self) -> RigidBody:
-        """Flying frame and payload as one body: total mass, COM, inertia about the combined COM."""
-        return self.body
-
     def to_dict(self) -> dict:
         body = self.body
         return {
@@ -409,11 +405,6 @@ class RiderHead:
         """Specific force in the rider frame, in g: (0, 0, 1) sitting still."""
         return self.specific_force_rider / STANDARD_GRAVITY
 
-    @property
-    def acceleration_g(self) -> np.ndarray:
-        """Kinematic head acceleration in world, in g (0 at rest)."""
-        return self.acceleration / STANDARD_GRAVITY
-
 
 def leg_forces(
     platform: Platform,
@@ -558,17 +549,6 @@ class FrameDynamics:
     head_specific_force_rider: np.ndarray  # (N, 3) m/s^2, rider frame, as `RiderHead.specific_force_rider`
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (3,): np.cross costs ~90 us a call in overhead, this ~10."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
-
-
 _NEUTRAL_DET: dict[int, tuple[Platform, float]] = {}
 
 
@@ -595,31 +575,30 @@ def frame_dynamics(
     whatever N: the general path costs ~1 ms per call in numpy overhead, too much for a 60 Hz
     tick that has ~3 ms for 30 platforms. Tests check both paths give the same numbers.
     """
-    from nvmp.kinematics import _angular
+    from nvmp.kinematics import _angular, _cross, _linear
 
     dyn = platform.dynamics
     body = dyn.body
     q = ik.rotations  # (N, 3, 3)
     w, alpha = _angular(dofs, dof_rates, dof_accels)
-    velocity = np.stack([dof_rates[:, SURGE], dof_rates[:, SWAY], dof_rates[:, HEAVE]], axis=1)
-    accel = np.stack([dof_accels[:, SURGE], dof_accels[:, SWAY], dof_accels[:, HEAVE]], axis=1)
+    velocity, accel = _linear(dof_rates), _linear(dof_accels)
     up = np.array([0.0, 0.0, dyn.gravity])
 
     def point_specific_force(local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = q @ local  # (N, 3) offset in world
-        return r, accel + _cross_rows(alpha, r) + _cross_rows(w, _cross_rows(w, r)) + up
+        return r, accel + _cross(alpha, r) + _cross(w, _cross(w, r)) + up
 
     rho, specific = point_specific_force(body.com)
     force = body.mass * specific
     inertia = q @ body.inertia @ q.transpose(0, 2, 1)
     i_w = np.einsum("nij,nj->ni", inertia, w)
-    moment = _cross_rows(rho, force) + np.einsum("nij,nj->ni", inertia, alpha) + _cross_rows(w, i_w)
+    moment = _cross(rho, force) + np.einsum("nij,nj->ni", inertia, alpha) + _cross(w, i_w)
     arms = ik.platform_joints - origins[:, None, :]
     u = ik.directions
     # Moments divided by the characteristic length, as in `_force_matrix`: unit-consistent rows,
     # so the singularity test compares like with like.
     length = platform.characteristic_length
-    a = np.concatenate([u, _cross_rows(arms, u) / length], axis=2).transpose(0, 2, 1)  # (N, 6 eqs, 6 legs)
+    a = np.concatenate([u, _cross(arms, u) / length], axis=2).transpose(0, 2, 1)  # (N, 6 eqs, 6 legs)
     b = np.concatenate([force, moment / length], axis=1)
     with np.errstate(all="ignore"):
         det = np.abs(np.linalg.det(a))

@@ -50,7 +50,6 @@ def test_defaults_are_the_documented_assumptions():
     np.testing.assert_allclose(BODY.com, [0, 0, (150 * 0.05 + 400 * 0.6) / 550])
     np.testing.assert_array_equal(d.head, [0, 0, 1.1])
     assert (d.force_min, d.force_max, d.gravity) == (-10000.0, 10000.0, 9.80665)
-    assert d.combined() is d.body
 
 
 def test_combined_uses_the_parallel_axis_theorem():

@@ -68,7 +68,6 @@ def test_an_accelerating_motion_gives_its_rates_forces_and_head_force_by_backwar
         rows, rates, _ = telemetry(poses[i : i + 1], rows, rates)
     v = (poses[5] - poses[4]) / DT
     a = (v - (poses[4] - poses[3]) / DT) / DT
-    assert a[HEAVE] == pytest.approx(a_heave) and a[ROLL] == pytest.approx(a_roll)
     assert rows[0, cols("linear_acceleration")] == pytest.approx([0, 0, a_heave])
     assert rows[0, cols("angular_acceleration")][0] == pytest.approx(a_roll)  # roll about x at roll-only
     lengths = P.leg_lengths(poses[3:6])
