@@ -16,6 +16,7 @@ import numpy as np
 from nvmp import kinematics
 from nvmp.csv_rows import RowsError, parse_rows
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.moog_base import ENGAGE_DELAY
 from nvmp.platform import Platform
 from nvmp.platform_file import PlatformFileError
 
@@ -311,9 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--engage-delay",
         type=positive_float,
-        default=11.0,
+        default=ENGAGE_DELAY,
         metavar="S",
-        help="the virtual base's engage time (default 11 s, as the hardware)",
+        help=f"the virtual base's engage time (default {ENGAGE_DELAY:g} s, as the hardware)",
     )
     p.add_argument("--net-port", type=_port, metavar="PORT", help="receive NVMP frames on this UDP port")
     p.add_argument(

@@ -220,11 +220,13 @@ def describe_faults(faults: int) -> list[str]:
     return names
 
 
-def _floats(values: np.ndarray, what: str) -> list[float]:
+def float32_values(values: np.ndarray, what: str, names: tuple[str, ...] = MOOG_DOF_NAMES) -> list[float]:
+    """The six values as floats for a float32 field; ValueError naming the first that is not one.
+    (Shared with NVMP's own frames, nvmp/net_frames.py, which pass their DOF names.)"""
     values = [float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1)]
     if len(values) != 6:
         raise ValueError(f"{what}: expected 6 values, got {len(values)}")
-    for name, v in zip(MOOG_DOF_NAMES, values, strict=True):
+    for name, v in zip(names, values, strict=True):
         # A non-finite value or one beyond float32 would reach the base as NaN/inf: refuse to send it.
         if not math.isfinite(v) or abs(v) > _FLOAT32_MAX:
             raise ValueError(f"{what}: {name} {v} is not a finite float32")
@@ -233,11 +235,12 @@ def _floats(values: np.ndarray, what: str) -> list[float]:
 
 def encode_command(word: int, moog_dofs: np.ndarray, spare: int = 0) -> bytes:
     """The 32-byte command packet (DOFs in Moog order and units; see `to_moog`)."""
-    return COMMAND.pack(word, *_floats(moog_dofs, "command"), spare)
+    return COMMAND.pack(word, *float32_values(moog_dofs, "command"), spare)
 
 
-def _check_finite(values: tuple[float, ...], prefix: str) -> None:
-    for name, v in zip(MOOG_DOF_NAMES, values, strict=True):
+def check_finite(values: tuple[float, ...], prefix: str, names: tuple[str, ...] = MOOG_DOF_NAMES) -> None:
+    """PacketError ('NaN in feedback yaw', kind 'nan') for the first value that is not finite."""
+    for name, v in zip(names, values, strict=True):
         if v != v:
             raise PacketError(f"NaN in {prefix}{name}", "nan")
         if v in (math.inf, -math.inf):
@@ -251,13 +254,13 @@ def decode_command(data: bytes) -> Command:
     word, *dofs, spare = COMMAND.unpack(data)
     if word not in COMMAND_NAMES:
         raise PacketError(f"unknown command word {word}", "unknown word")
-    _check_finite(tuple(dofs), "")
+    check_finite(tuple(dofs), "")
     return Command(word, np.array(dofs), spare)
 
 
 def encode_reply(faults: int, io: int, state_word: int, feedback: np.ndarray, spare: int = 0) -> bytes:
     """The 40-byte reply packet (feedback in Moog order and units)."""
-    return REPLY.pack(faults, io, state_word, *_floats(feedback, "reply"), spare)
+    return REPLY.pack(faults, io, state_word, *float32_values(feedback, "reply"), spare)
 
 
 def decode_reply(data: bytes) -> Reply:
@@ -266,7 +269,7 @@ def decode_reply(data: bytes) -> Reply:
         raise PacketError(f"size {len(data)}, expected {REPLY_SIZE}", "size")
     faults, io, state_word, *feedback, spare = REPLY.unpack(data)
     try:
-        _check_finite(tuple(feedback), "feedback ")
+        check_finite(tuple(feedback), "feedback ")
     except PacketError as exc:
         exc.reply = Reply(faults, io, state_word, np.array(feedback), spare)
         raise

@@ -27,12 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from nvmp.dofs import DOF_NAMES, as_dofs
-from nvmp.moog_interface import PacketError
+from nvmp.moog_interface import PacketError, check_finite, float32_values
 
 MAGIC = b"NVMP"
 FRAME = struct.Struct(">4sI6f")
 FRAME_SIZE = FRAME.size  # 32
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,12 +42,7 @@ class Frame:
 
 def encode_frame(sequence: int, dofs: np.ndarray) -> bytes:
     """One frame; `sequence` is taken modulo 2**32. Non-finite or float32-overflowing DOFs raise ValueError."""
-    values = [float(v) for v in as_dofs(dofs).reshape(-1)]
-    if len(values) != 6:
-        raise ValueError(f"expected one pose of 6 DOFs, got {len(values)} values")
-    for name, v in zip(DOF_NAMES, values, strict=True):
-        if not math.isfinite(v) or abs(v) > _FLOAT32_MAX:
-            raise ValueError(f"{name} {v} is not a finite float32")
+    values = float32_values(as_dofs(dofs), "frame", DOF_NAMES)
     return FRAME.pack(MAGIC, sequence & 0xFFFFFFFF, *values)
 
 
@@ -59,11 +53,7 @@ def decode_frame(data: bytes) -> Frame:
     magic, sequence, *dofs = FRAME.unpack(data)
     if magic != MAGIC:
         raise PacketError(f"bad magic {magic!r}, expected {MAGIC!r}", "magic")
-    for name, v in zip(DOF_NAMES, dofs, strict=True):
-        if v != v:
-            raise PacketError(f"NaN in {name}", "nan")
-        if v in (math.inf, -math.inf):
-            raise PacketError(f"infinite {name}", "nan")
+    check_finite(tuple(dofs), "", DOF_NAMES)
     return Frame(sequence, np.array(dofs))
 
 

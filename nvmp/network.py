@@ -48,7 +48,7 @@ class MoogBaseService:
         self,
         platform: Platform,
         host: str = "127.0.0.1",
-        port: int = 991,
+        port: int = mi.PORT,
         *,
         revision: str = "E11",
         engage_delay: float = ENGAGE_DELAY,
@@ -76,12 +76,18 @@ class MoogBaseService:
         with self._lock:
             self.base.update(time.perf_counter())
 
+    @property
+    def follower(self) -> Session | None:
+        """The tab that follows the base now. A holder that went on to another machine state
+        has let go: Session drops its network source when it leaves "network"."""
+        holder = self.holder
+        return holder if holder is not None and holder.network is self else None
+
     def claim(self, session: Session) -> None:
         with self._lock:  # two tabs choosing Follow at once: one wins
-            holder = self.holder
-            # A holder that went on to another machine state has let go (Session drops its source).
-            if holder is not None and holder is not session and holder.network is self:
-                raise LookupError(f"the Moog base drives trainee #{holder.id}'s platform")
+            follower = self.follower
+            if follower is not None and follower is not session:
+                raise LookupError(f"the Moog base drives trainee #{follower.id}'s platform")
             self.holder = session
 
     def release(self, session: Session) -> None:
@@ -331,14 +337,13 @@ class NetworkRoles:
         base = self.moog_base
         if base is None:
             return
-        holder = base.holder
-        if holder is None or holder.network is not base or holder.machine_state != "network":
+        if base.follower is None:
             base.tick()  # nobody follows the virtual base now: it moves its own model
 
     def after_step(self, now: float, sessions: list[Session], displayed: list[np.ndarray]) -> None:
         """Offer the armed session's displayed pose to the output (its thread sends it)."""
-        if self.output is not None:
-            armed = self.output.session
+        armed = None if self.output is None else self.output.session
+        if armed is not None:  # nothing to look up on the ticks nobody is armed
             desired = next((d for s, d in zip(sessions, displayed, strict=True) if s is armed), None)
             self.output.offer(now, desired)
 

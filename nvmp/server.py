@@ -28,6 +28,7 @@ from nvmp.gui import CAMERA_HOME, TraineePanel
 from nvmp.joystick import JoystickService, pygame_backend
 from nvmp.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.meshes import load_or_build, slug
+from nvmp.moog_base import ENGAGE_DELAY
 from nvmp.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
 from nvmp.platform import Platform
 from nvmp.playback import Playback
@@ -179,7 +180,7 @@ class App:
         net_host: str = "127.0.0.1",
         moog_port: int | None = None,
         moog_revision: str = "E11",
-        engage_delay: float = 11.0,
+        engage_delay: float = ENGAGE_DELAY,
         net_port: int | None = None,
         moog_output: tuple[str, int] | None = None,
         operator_token: str | None = None,
