@@ -202,23 +202,19 @@ class TraineePanel:
         self.camera_home()
 
     # ---- callbacks -----------------------------------------------------------------------
-    @staticmethod
-    def _from_user(event: viser.GuiEvent, action: Callable[[], None]) -> None:
-        user_only(action)(event)  # our own syncing calls callbacks with client None: ignored
+    def _from_user(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
+        user_only(action, lambda: self._syncing)(event)  # not our own echo of the session's state
 
     def _command(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
         self._from_user(event, action)
         self._sync_inputs()
 
     def _dof_callback(self, dof: int, source: viser.GuiInputHandle) -> Callable:
-        def callback(event: viser.GuiEvent) -> None:
-            if event.client is None or self._syncing:
-                return
-            value = float(source.value)
-            self.session.set_dof(dof, value)
+        def action() -> None:
+            self.session.set_dof(dof, float(source.value))
             self._sync_inputs()
 
-        return callback
+        return lambda event: self._from_user(event, action)
 
     def _press(self, dof: int, direction: int) -> None:
         self.session.press(dof, direction)
@@ -289,9 +285,7 @@ class TraineePanel:
         self._notify("Ride loaded", f"{playback.title}: {playback.frames} frames, {playback.duration_s:.1f} s", False)
 
     def _seek(self, event: viser.GuiEvent) -> None:
-        if event.client is None or self._syncing:
-            return
-        self.session.ride("seek", float(self.seek.value))
+        self._from_user(event, lambda: self.session.ride("seek", float(self.seek.value)))
 
     def toggle_recording(self) -> None:
         with self._record_lock:

@@ -16,7 +16,7 @@ from nvmp.dofs import DOF_NAMES
 from nvmp.gui_events import user_only
 from nvmp.joystick import JoystickService
 from nvmp.joystick_device import DeviceInfo, DeviceState
-from nvmp.joystick_mapping import BUTTON_ACTIONS, MODES, PRESETS, Mapping, validate_mapping
+from nvmp.joystick_mapping import BUTTON_ACTIONS, MAX_DEAD_ZONE, MAX_GAIN, MODES, PRESETS, Mapping, validate_mapping
 from nvmp.session import Session
 
 NO_DEVICE = "none"
@@ -55,8 +55,8 @@ class JoystickPanel:
             self.drives = gui.add_dropdown("drives", (NO_DOF, *DOF_NAMES), initial_value=NO_DOF)
             self.invert = gui.add_checkbox("invert", False)
             self.pedal = gui.add_checkbox("pedal (one-sided)", False)
-            self.gain = gui.add_slider("gain", 0.0, 2.0, 0.05, 1.0)
-            self.dead_zone = gui.add_slider("dead zone", 0.0, 0.9, 0.01, 0.05)
+            self.gain = gui.add_slider("gain", 0.0, MAX_GAIN, 0.05, 1.0)
+            self.dead_zone = gui.add_slider("dead zone", 0.0, MAX_DEAD_ZONE, 0.01, 0.05)
             self.expo = gui.add_slider("expo", 0.0, 1.0, 0.05, 0.0)
             for handle in (self.drives, self.invert, self.pedal, self.gain, self.dead_zone, self.expo):
                 handle.on_update(self._user(self._edit_axis))

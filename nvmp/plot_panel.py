@@ -10,13 +10,13 @@ the window; the exports (CSV of the window at the full 60 Hz, PNG of the chart) 
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 
 import numpy as np
 import viser
 
 from nvmp.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, render_png
+from nvmp.gui_events import user_only
 from nvmp.session import Session
 from nvmp.telemetry import WIDTH, column_names, decimate
 
@@ -107,14 +107,15 @@ class PlotPanel:
             self.pause = gui.add_checkbox("Pause", False)
             self.large = gui.add_checkbox("Large view (all charts)", False)
             self.export = gui.add_button_group("Export", ("CSV", "PNG"))
-        self.show.on_update(lambda e: self.set_shown(self.show.value))
-        self.chart.on_update(lambda e: self._layout())
-        self.large.on_update(lambda e: self._layout())
+        # Only the trainee's own input: set_shown and the server's --charts view set these values
+        # themselves and lay the charts out once (a callback would lay them out again).
+        self.show.on_update(user_only(lambda: self.set_shown(self.show.value)))
+        self.chart.on_update(user_only(self._layout))
+        self.large.on_update(user_only(self._layout))
         self.pause.on_update(lambda e: self._toggle_pause())
         self.window.on_update(lambda e: self._redraw())
         self.export.on_click(lambda e: self._export(self.export.value))
         self.panel.float(**CORNER)
-        self.shown = True
 
     # ---- layout -----------------------------------------------------------------------------
     @property
@@ -122,7 +123,7 @@ class PlotPanel:
         return self._titles.get(self.chart.value, DEFAULT_CHART)
 
     def visible_keys(self) -> list[str]:
-        if not self.shown:
+        if not self.show.value:
             return []
         return list(self.specs) if self.large.value else [self.selected]
 
@@ -137,9 +138,8 @@ class PlotPanel:
 
     def set_shown(self, shown: bool) -> None:
         """Show charts on/off: hidden charts cost nothing."""
-        self.shown = bool(shown)
-        self.show.value = self.shown
-        if self.shown:
+        self.show.value = bool(shown)
+        if self.show.value:
             self.panel.expand()
         else:
             self.panel.minimize()
@@ -208,7 +208,7 @@ class PlotPanel:
     def _file_stem(self) -> str:
         t, _ = self.current_window()
         span = f"{t[0]:.1f}-{t[-1]:.1f}s" if len(t) else "empty"
-        return re.sub(r"[^A-Za-z0-9._-]", "_", f"nvmp-tab{self.session.id}-{span}")
+        return f"nvmp-tab{self.session.id}-{span}"  # digits, dots and dashes only: a safe file name
 
     def _export(self, kind: str) -> None:
         t, rows = self.current_window()
