@@ -513,7 +513,7 @@ class Simulation:
                 s.sim_time += self.dt
                 if s.machine_state == "network" and s.network is not None:
                     s._follow()
-                pose[i], velocity[i], speed[i] = s.pose, s.velocity, s.speed
+                pose[i], velocity[i] = s.pose, s.velocity
                 if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
                     s.playback.advance(self.dt)
                 elif s.machine_state == "joystick" and s.mode == "normal" and s.joystick_driving:
@@ -522,6 +522,7 @@ class Simulation:
                     demo.append(i)  # computed for all demo sessions at once below
                 else:
                     target[i] = s.current_target()
+                speed[i] = s.speed  # after the target: a lost joystick's glide sets it there
                 bypass[i] = s.bypass_limits
         if demo:
             times = np.array([sessions[i].sim_time + sessions[i].demo_phase for i in demo])
