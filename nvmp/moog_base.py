@@ -39,7 +39,6 @@ import numpy as np
 
 from nvmp import moog_interface as mi
 from nvmp.dofs import HEAVE
-from nvmp.limits import leg_bounds
 from nvmp.motion import limit_step
 from nvmp.platform import Platform
 
@@ -196,10 +195,8 @@ class VirtualMoogBase:
         pose = mi.from_moog(moog, self.revision, self._neutral_heave)
         p = self.platform
         inside = np.all(pose >= p.dof_min - DOF_TOLERANCE) and np.all(pose <= p.dof_max + DOF_TOLERANCE)
-        pose = np.clip(pose, p.dof_min, p.dof_max)
-        lengths = p.leg_lengths(pose)
-        lo, hi = leg_bounds(p)  # the bounds of Platform.is_legal, without its per-leg report
-        if not (inside and np.all(lengths >= lo) and np.all(lengths <= hi)):
+        pose = p.clamp(pose)  # inside within float32 rounding: exactly inside from here
+        if not (inside and p.is_legal(pose)):
             self._faults |= mi.ENVELOPE
             self.counters["envelope"] += 1
             self.last_error = "command outside the envelope"
