@@ -10,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from nvmp import Platform
 from nvmp.dofs import HEAVE, ROLL, SURGE, YAW
-from nvmp.scaling import _SCALAR_BELOW, CYCLE_BUDGET, heuristic_trace, scale
+from nvmp.scaling import _SCALAR_BELOW, CYCLE_BUDGET, EXACT_TOLERANCE, heuristic_trace, scale
 
 P = Platform.default()
 TABLE2 = np.array(
@@ -83,7 +83,13 @@ def test_beyond_limits_heuristic_and_exact_end_legal_and_exact_keeps_more(q):
     assert bool(h.violated) == bool(e.violated) == (not P.is_legal(P.clamp(q)))
     if h.violated:
         assert 0 <= e.factor < 1 and h.cycles >= 1
-        assert e.factor >= h.factor - 0.02  # exact keeps (almost always more of) the motion
+        # Exact stops at the first boundary crossing on the ray from neutral: just beyond it the
+        # pose is illegal. (It does not always keep more than the heuristic: the heuristic also
+        # pulls heave toward neutral, a freedom the uniform factor lacks; hypothesis found
+        # q = neutral + (0, -1, -.25, -.25, -.25, -.8125) x half-range: 0.669 against 0.690. Over a
+        # ride exact keeps more on average: test_vectorised_over_a_ride_with_report.)
+        beyond = P.neutral + min(float(e.factor) + 10 * EXACT_TOLERANCE, 1.0) * (P.clamp(q) - P.neutral)
+        assert not P.is_legal(beyond)
 
 
 def assert_batch_matches_single_poses(batch):
