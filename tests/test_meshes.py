@@ -280,6 +280,24 @@ def test_load_rebuilds_for_another_platform_or_incomplete_files(tmp_path):
     assert nm.load_or_build(P, None)["cabin"][:4] == b"glTF"
 
 
+def _assert_same_glb(shipped: Path, fresh: Path) -> None:
+    """Same parts, vertices, faces and materials; normals equal to rounding. Byte equality is too
+    strict: numpy's summation order (SIMD, version) moves computed normals by ~1e-17."""
+    import trimesh
+
+    a = trimesh.load(shipped, force="scene")
+    b = trimesh.load(fresh, force="scene")
+    assert sorted(a.geometry) == sorted(b.geometry), shipped.name
+    for key in a.geometry:
+        ga, gb = a.geometry[key], b.geometry[key]
+        assert np.array_equal(ga.vertices, gb.vertices), (shipped.name, key)
+        assert np.array_equal(ga.faces, gb.faces), (shipped.name, key)
+        assert np.allclose(ga.vertex_normals, gb.vertex_normals, rtol=0, atol=1e-9), (shipped.name, key)
+        ma, mb = ga.visual.material, gb.visual.material
+        assert np.array_equal(ma.baseColorFactor, mb.baseColorFactor), (shipped.name, key)
+        assert (ma.metallicFactor, ma.roughnessFactor) == (mb.metallicFactor, mb.roughnessFactor), (shipped.name, key)
+
+
 def test_shipped_meshes_are_current(tmp_path):
     """meshes/moog_6dof2000e/ is what write_meshes makes now (else: python -m nvmp.meshes)."""
     shipped = ROOT / "meshes" / nm.slug(P.name)
@@ -287,9 +305,12 @@ def test_shipped_meshes_are_current(tmp_path):
     fresh = tmp_path / "fresh"
     nm.write_meshes(P, fresh)
     for path in sorted(fresh.iterdir()):
-        assert (shipped / path.name).read_bytes() == path.read_bytes(), path.name
+        if path.suffix == ".glb":
+            _assert_same_glb(shipped / path.name, path)
+        else:
+            assert (shipped / path.name).read_bytes() == path.read_bytes(), path.name
     loaded = nm.load_or_build(P, shipped)
-    assert loaded["frame"] == (fresh / "frame.glb").read_bytes()
+    assert loaded["frame"] == (shipped / "frame.glb").read_bytes()  # the shipped files are used as they are
     shutil.rmtree(fresh)
 
 
