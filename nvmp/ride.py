@@ -81,13 +81,25 @@ gives the exact value); without it the rate is the "# rate_hz" comment, else the
 argument, else 60 Hz. The writer emits repr floats, so CSV round trips are bit-exact. A title that
 is not plain one-line text is written as a JSON string literal.
 
+Sane rides only: every decoder returns, and every encoder accepts, only a ride whose rate is from
+MIN_RATE_HZ to MAX_RATE_HZ (0.001 Hz to 1 MHz: period, duration and times stay finite; a rate of
+1e-320 Hz or a time column up to 1e308 s is refused) and whose DOFs are finite and within
++-MAX_DOF_ABS (1e6 rad or m: the analysis' differences cannot overflow). Anything else raises
+RideError, so every file NVMP writes, NVMP reads back.
+
 Files and uploads are refused before reading when larger than `max_bytes` (MAX_RIDE_BYTES, 100 MB,
-by default; a 45-minute ride is about 2 MB binary, 15 MB CSV). The format comes from the name:
-".csv" (any case) is CSV, anything else (.ride, .bin, .moog, ...) binary; `fmt` overrides it.
+by default; a 45-minute ride is about 2 MB binary, 15 MB CSV). The format comes from the name's
+suffix (any case): CSV_SUFFIXES (.csv, .txt) are CSV, BINARY_SUFFIXES (.ride, .bin, .moog, .dat)
+binary; `fmt` overrides it. Reading a file of any other suffix (or none) looks at the content:
+an NVMP header, or anything that is not UTF-8 text without control characters, is binary, text
+is CSV (so a few bytes of junk text are refused as CSV, not read as frames). Writing to an
+unknown suffix without `fmt` is refused.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import numbers
@@ -101,6 +113,15 @@ import numpy as np
 from nvmp.dofs import DOF_NAMES, HEAVE, PITCH, ROLL, SURGE, SWAY, YAW, as_dofs
 
 MAX_RIDE_BYTES: int = 100 * 1024 * 1024  # a 45-min ride is ~2 MB binary, ~15 MB CSV
+# A sane ride (what every decoder returns and every encoder accepts): its rate within these
+# bounds, so period, duration and time column stay finite and normal (1e-320 Hz overflows 1/rate),
+# and every DOF within +-MAX_DOF_ABS (rad or m), so the analysis' differences of it cannot overflow.
+MIN_RATE_HZ: float = 1e-3
+MAX_RATE_HZ: float = 1e6
+MAX_DOF_ABS: float = 1e6
+#: File-name suffixes (lower case) and the format they mean; any other suffix is unknown.
+CSV_SUFFIXES: tuple[str, ...] = (".csv", ".txt")
+BINARY_SUFFIXES: tuple[str, ...] = (".ride", ".bin", ".moog", ".dat")
 
 #: For each channel of a Moog-order frame, the NVMP DOF index it carries.
 MOOG_CHANNELS: tuple[int, ...] = (ROLL, PITCH, HEAVE, SURGE, YAW, SWAY)
@@ -126,6 +147,7 @@ _HEADERS = ("none", "nvmp")
 _CHANNELS = {"moog": np.array(MOOG_CHANNELS), "paper": np.array(PAPER_CHANNELS)}  # NVMP index per channel
 _INVERSE = {k: np.argsort(v) for k, v in _CHANNELS.items()}  # channel per NVMP index
 _LAYOUT_KEYS = ("byte_order", "channel_order", "header", "rate_hz", "span")
+_MIN_SPAN = 1e-9
 _RATE_TOLERANCE = 0.01  # time-column steps and rate comments must agree within 1 %
 _HEADERLESS_RATE_TOLERANCE = 1e-6
 
@@ -151,6 +173,17 @@ def _is_number(value: object) -> bool:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real) and math.isfinite(value)
 
 
+def _sane_rate(value: object) -> bool:
+    return _is_number(value) and MIN_RATE_HZ <= value <= MAX_RATE_HZ
+
+
+_RATE_RANGE = f"a number from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} Hz"
+
+
+def _is_span(value: object) -> bool:
+    return _is_number(value) and _MIN_SPAN <= value <= MAX_DOF_ABS / 2
+
+
 def _check_layout(values: dict, source: str) -> dict:
     """Validated, normalised RideLayout fields; errors name the key."""
     out = {}
@@ -161,16 +194,19 @@ def _check_layout(values: dict, source: str) -> dict:
             raise RideError(source, f"{key}: expected {choices}, got {value!r}")
         out[key] = value
     rate = values["rate_hz"]
-    if not _is_number(rate) or rate <= 0:
-        raise RideError(source, f"rate_hz: expected a finite number > 0, got {rate!r}")
+    if not _sane_rate(rate):
+        raise RideError(source, f"rate_hz: expected {_RATE_RANGE}, got {rate!r}")
     out["rate_hz"] = float(rate)
     span = values["span"]
     if span is not None:
         if isinstance(span, np.ndarray):
             span = span.tolist()
-        if not isinstance(span, (list, tuple)) or len(span) != 6 or not all(_is_number(v) and v > 0 for v in span):
+        # Bounded both ways: a subnormal span makes 32767.5 / span infinite, a huge one decodes past MAX_DOF_ABS.
+        if not isinstance(span, (list, tuple)) or len(span) != 6 or not all(_is_span(v) for v in span):
             raise RideError(
-                source, f"span: expected 6 finite numbers > 0 ({', '.join(DOF_NAMES)}) or none, got {span!r}"
+                source,
+                f"span: expected 6 numbers from {_MIN_SPAN:g} to {MAX_DOF_ABS / 2:g} ({', '.join(DOF_NAMES)}) "
+                f"or none, got {span!r}",
             )
         span = tuple(float(v) for v in span)
     out["span"] = span
@@ -237,8 +273,8 @@ class Ride:
     def _settle(self, dofs: np.ndarray) -> None:
         dofs.setflags(write=False)
         object.__setattr__(self, "dofs", dofs)
-        if not _is_number(self.rate_hz) or self.rate_hz <= 0:
-            raise RideError("<ride>", f"rate_hz must be a finite number > 0, got {self.rate_hz!r}")
+        if not _sane_rate(self.rate_hz):
+            raise RideError("<ride>", f"rate_hz must be {_RATE_RANGE}, got {self.rate_hz!r}")
         object.__setattr__(self, "rate_hz", float(self.rate_hz))
         if not isinstance(self.title, str):
             raise RideError("<ride>", f"title must be a string, got {self.title!r}")
@@ -308,6 +344,21 @@ def _first_non_finite(dofs: np.ndarray, source: str) -> None:
         )
 
 
+def _check_writable(ride: Ride, source: str) -> None:
+    """Refuse a ride NVMP could not read back: no frames, NaN or infinity, a DOF beyond MAX_DOF_ABS."""
+    if ride.frames == 0:
+        raise RideError(source, "the ride has no frames to write")
+    _first_non_finite(ride.dofs, source)
+    sane = np.abs(ride.dofs) <= MAX_DOF_ABS
+    if not sane.all():
+        frame, dof = (int(i) for i in np.argwhere(~sane)[0])
+        raise RideError(
+            source,
+            f"frame {frame} {DOF_NAMES[dof]} is {float(ride.dofs[frame, dof])!r}: beyond +-{MAX_DOF_ABS:g}, "
+            "which no ride file NVMP reads may hold",
+        )
+
+
 def dofs_to_counts(dofs: np.ndarray, platform: object, layout: RideLayout | None = None) -> np.ndarray:
     """DOFs (..., 6), NVMP order -> uint16 counts, same shape and order (rounded half to even, clipped).
 
@@ -348,7 +399,7 @@ def _dtype(layout: RideLayout) -> str:
 def _encode_binary(ride: Ride, platform: object, layout: RideLayout, source: str) -> bytes:
     if ride.frames == 0:
         raise RideError(source, "the ride has no frames to write")
-    _first_non_finite(ride.dofs, source)
+    _first_non_finite(ride.dofs, source)  # out-of-range values clip to the 16-bit range: still readable
     head = b""
     if layout.header == "nvmp":
         title = ride.title.encode("utf-8", "replace")
@@ -408,8 +459,8 @@ def _parse_header(data: memoryview, layout: RideLayout, source: str) -> tuple[fl
             source,
             f"the header says channel order {_CHANNEL_ORDERS[channels]!r} but the layout says {layout.channel_order!r}",
         )
-    if not math.isfinite(rate) or rate <= 0:
-        raise RideError(source, f"NVMP ride header: frame rate {rate!r} Hz is not a finite number > 0")
+    if not _sane_rate(rate):
+        raise RideError(source, f"NVMP ride header: frame rate {rate!r} Hz is not {_RATE_RANGE}")
     end = HEADER_SIZE + title_len
     if len(data) < end:
         raise RideError(source, f"NVMP ride header is cut short: the title needs {end} bytes, the file has {len(data)}")
@@ -461,20 +512,31 @@ def _plain_title(title: str) -> bool:
     return title == title.strip() and title.isprintable() and not title.startswith('"')
 
 
+def title_comment(title: str) -> str:
+    """'# title: <title>\\n', the title as a JSON string literal unless it is plain one-line text.
+
+    Never more than one line, whatever the title holds (a newline in it cannot inject a line).
+    """
+    title = title.encode("utf-8", "replace").decode("utf-8")
+    return f"# title: {title if _plain_title(title) else json.dumps(title, ensure_ascii=False)}\n"
+
+
 def encode_csv(ride: Ride) -> str:
-    """The ride as NVMP ride CSV (module docstring): comments, header row, time + six DOFs, repr floats."""
-    if ride.frames == 0:
-        raise RideError(_ride_source(ride), "the ride has no frames to write")
-    lines = []
+    """The ride as NVMP ride CSV (module docstring): comments, header row, time + six DOFs, repr floats.
+
+    A ride NVMP could not read back (no frames, NaN or infinity, a DOF beyond MAX_DOF_ABS) raises
+    RideError instead; the rate is sane by construction, so every time is finite.
+    """
+    _check_writable(ride, _ride_source(ride))
+    out = io.StringIO()
     if ride.title:
-        title = ride.title.encode("utf-8", "replace").decode("utf-8")
-        lines.append(f"# title: {title if _plain_title(title) else json.dumps(title, ensure_ascii=False)}")
-    lines.append(f"# rate_hz: {ride.rate_hz!r}")
-    lines.append(",".join(CSV_COLUMNS))
-    columns = [map(repr, (np.arange(ride.frames) / ride.rate_hz).tolist())]
-    columns += [map(repr, column) for column in ride.dofs.T.tolist()]
-    lines += map(",".join, zip(*columns, strict=True))
-    return "\n".join(lines) + "\n"
+        out.write(title_comment(ride.title))
+    out.write(f"# rate_hz: {ride.rate_hz!r}\n")
+    writer = csv.writer(out, lineterminator="\n")  # floats never need quoting; the csv module says so
+    writer.writerow(CSV_COLUMNS)
+    columns = [(np.arange(ride.frames) / ride.rate_hz).tolist(), *ride.dofs.T.tolist()]
+    writer.writerows(zip(*columns, strict=True))  # the csv module writes floats as repr: bit-exact
+    return out.getvalue()
 
 
 def _comment(text: str, key: str) -> str | None:
@@ -507,8 +569,8 @@ def _rate_comment(value: str, source: str, lineno: int) -> float:
         rate = float(value)
     except ValueError:
         rate = math.nan
-    if not math.isfinite(rate) or rate <= 0:
-        raise RideError(source, f"line {lineno}: rate_hz {value!r} is not a finite number > 0")
+    if not _sane_rate(rate):
+        raise RideError(source, f"line {lineno}: rate_hz {value!r} is not {_RATE_RANGE}")
     return rate
 
 
@@ -530,13 +592,21 @@ def _column(values: list[str], lines: list[int], name: str, number: int, source:
         raise RideError(
             source, f"line {lines[i]}, column {number} ({name}): {values[i].strip()[:40]!r} (NaN or infinity)"
         )
+    if name != "time":
+        sane = np.abs(column) <= MAX_DOF_ABS
+        if not sane.all():
+            i = int(np.argmin(sane))
+            raise RideError(
+                source, f"line {lines[i]}, column {number} ({name}): {values[i].strip()[:40]!r} is beyond "
+                f"+-{MAX_DOF_ABS:g} (not a DOF in rad or m)",
+            )  # fmt: skip
     return column
 
 
 def decode_csv(text: str, source: str = "<ride>", rate_hz: float | None = None) -> Ride:
     """NVMP ride CSV text -> Ride (module docstring). Every problem raises RideError naming line and column."""
-    if rate_hz is not None and (not _is_number(rate_hz) or rate_hz <= 0):
-        raise RideError(source, f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+    if rate_hz is not None and not _sane_rate(rate_hz):
+        raise RideError(source, f"rate_hz must be {_RATE_RANGE}, got {rate_hz!r}")
     if not text.strip():
         raise RideError(source, "empty (no header row, no frames)")
     lines = text.split("\n")
@@ -612,6 +682,12 @@ def _rate_from_time(
     rate = 1.0 / mean if mean > 0 else math.inf
     if not math.isfinite(span) or not math.isfinite(rate):
         raise RideError(source, f"column {number} (time): cannot infer a frame rate from {first!r} .. {last!r} s")
+    if not _sane_rate(rate):
+        raise RideError(
+            source,
+            f"column {number} (time): {len(time)} frames from {first!r} to {last!r} s are {rate:.6g} Hz, "
+            f"not {_RATE_RANGE}",
+        )
     with np.errstate(over="ignore", invalid="ignore"):
         off = ~(np.abs(np.diff(time) - mean) <= _RATE_TOLERANCE * mean)
     if off.any():
@@ -630,13 +706,39 @@ def _rate_from_time(
 
 
 # ---- files and uploads -------------------------------------------------------------------------
-def detect_format(path_or_name: str | Path) -> str:
-    """'csv' for a .csv name (any case), 'binary' for anything else (.ride, .bin, .moog, ...)."""
-    name = str(path_or_name).replace("\\", "/")
-    return "csv" if PurePosixPath(name).suffix.lower() == ".csv" else "binary"
+def detect_format(path_or_name: str | Path) -> str | None:
+    """The format a file name's suffix (any case) says: 'csv' (CSV_SUFFIXES), 'binary' (BINARY_SUFFIXES), else None."""
+    suffix = PurePosixPath(str(path_or_name).replace("\\", "/")).suffix.lower()
+    if suffix in CSV_SUFFIXES:
+        return "csv"
+    return "binary" if suffix in BINARY_SUFFIXES else None
 
 
-def _format(fmt: str | None, name: str | Path, source: str) -> str:
+def known_suffixes() -> str:
+    """'.csv, .txt (CSV); .ride, .bin, .moog (binary)', for error messages and help."""
+    return f"{', '.join(CSV_SUFFIXES)} (CSV); {', '.join(BINARY_SUFFIXES)} (binary)"
+
+
+def _looks_like_text(data: bytes) -> bool:
+    """UTF-8 (a BOM allowed) with no control character but tab, CR, LF: a text file, not 16-bit counts.
+
+    A real binary ride almost never is: mid-scale is 0x8000, and a lone 0x80 byte is not UTF-8.
+    """
+    raw = bytes(data)
+    if raw.translate(None, _NOT_CONTROL):  # what is left are the control bytes (never inside UTF-8 sequences)
+        return False
+    try:
+        raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
+_NOT_CONTROL = bytes(b for b in range(256) if not (b < 32 or b == 127) or b in b"\t\n\r")
+
+
+def _format(fmt: str | None, name: str | Path, source: str) -> str | None:
+    """`fmt` checked, else the suffix's format (None: unknown suffix, sniff the content when reading)."""
     if fmt is None:
         return detect_format(name)
     if fmt not in ("csv", "binary"):
@@ -652,6 +754,8 @@ def _decode(
     data: bytes, fmt: str, platform: object, layout: RideLayout | None, source: str, default_title: str
 ) -> Ride:
     layout = platform_layout(platform, layout)
+    if fmt is None:  # unknown suffix: NVMP's header or anything not text is binary, text is CSV
+        fmt = "binary" if bytes(data[: len(MAGIC)]) == MAGIC or not _looks_like_text(data) else "csv"
     if fmt == "binary":
         return decode_binary(data, platform, layout, source=source, title=default_title)
     if len(data) == 0:
@@ -706,6 +810,11 @@ def write_ride(
     path = Path(path)
     source = str(path)
     fmt = _format(fmt, path, source)
+    if fmt is None:  # never guess what to write: a wrong guess is a file nobody can read
+        raise RideError(
+            source,
+            f"unknown ride file suffix {path.suffix or '(none)'!r}: use one of {known_suffixes()}, or say the format",
+        )
     try:
         if fmt == "binary":
             data = _encode_binary(ride, platform, platform_layout(platform, layout), source)

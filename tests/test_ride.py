@@ -14,7 +14,10 @@ from nvmp import Platform
 from nvmp import ride as ride_module
 from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 from nvmp.ride import (
+    MAX_DOF_ABS,
+    MAX_RATE_HZ,
     MAX_RIDE_BYTES,
+    MIN_RATE_HZ,
     Ride,
     RideError,
     RideLayout,
@@ -276,7 +279,7 @@ def test_csv_layout_and_bit_exact_round_trip():
 
 @settings(max_examples=150, deadline=None)
 @given(
-    dofs=arrays(np.float64, st.tuples(st.integers(1, 20), st.just(6)), elements=FINITE),
+    dofs=arrays(np.float64, st.tuples(st.integers(1, 20), st.just(6)), elements=st.floats(-1e6, 1e6)),
     rate=st.floats(1, 1000),
     title=st.text(st.characters(blacklist_categories=("Cs",)), max_size=30),
 )  # fmt: skip
@@ -327,7 +330,7 @@ def test_csv_title_that_needs_quoting():
          "(NaN or infinity)"),
         ("roll,pitch,yaw,heave,surge,sway\n1,2,3,4,5,-inf\n", "line 2, column 6 (sway): '-inf' (NaN or infinity)"),
         ("roll,pitch,yaw,heave,surge,sway\n1e999,2,3,4,5,6\n", "line 2, column 1 (roll): '1e999' (NaN or infinity)"),
-        ("# rate_hz: fast\nroll,pitch,yaw,heave,surge,sway\n1,2,3,4,5,6\n", "line 1: rate_hz 'fast' is not a finite"),
+        ("# rate_hz: fast\nroll,pitch,yaw,heave,surge,sway\n1,2,3,4,5,6\n", "line 1: rate_hz 'fast' is not a number"),
         ("time,roll,pitch,yaw,heave,surge,sway\n0,0,0,0,0,0,0\n0.1,0,0,0,0,0,0\n0.3,0,0,0,0,0,0\n",
          "line 3, column 1 (time): step 0.1 s differs from the mean step 0.15 s by more than 1 %"),
         ("time,roll,pitch,yaw,heave,surge,sway\n1,0,0,0,0,0,0\n1,0,0,0,0,0,0\n", "time does not increase"),
@@ -356,9 +359,11 @@ def test_csv_not_utf8_names_line_and_column(tmp_path):
 
 # ---- files and uploads -------------------------------------------------------------------------------
 def test_detect_format():
-    assert detect_format("a/b.csv") == "csv" and detect_format("B.CSV") == "csv"
-    for name in ("x.ride", "x.bin", "x.moog", "x", "csv", "x.csv.bin"):
+    assert detect_format("a/b.csv") == "csv" and detect_format("B.CSV") == "csv" and detect_format("n.TXT") == "csv"
+    for name in ("x.ride", "x.bin", "x.moog", "x.DAT", "x.csv.bin"):
         assert detect_format(name) == "binary"
+    for name in ("x", "csv", "x.ride.json", "x.png"):
+        assert detect_format(name) is None
 
 
 def test_files_both_formats(tmp_path):
@@ -445,11 +450,14 @@ def test_layout_from_and_to_dict():
         ({"byte_order": "middle"}, "layout: byte_order: expected 'big' or 'little', got 'middle'"),
         ({"channel_order": 1}, "layout: channel_order: expected 'moog' or 'paper', got 1"),
         ({"header": "auto"}, "layout: header: expected 'none' or 'nvmp', got 'auto'"),
-        ({"rate_hz": 0}, "layout: rate_hz: expected a finite number > 0, got 0"),
-        ({"rate_hz": True}, "layout: rate_hz: expected a finite number > 0, got True"),
-        ({"span": [1, 2, 3]}, "layout: span: expected 6 finite numbers > 0"),
-        ({"span": [1, 2, 3, 4, 5, -6]}, "layout: span: expected 6 finite numbers > 0"),
-        ({"span": "wide"}, "layout: span: expected 6 finite numbers > 0"),
+        ({"rate_hz": 0}, "layout: rate_hz: expected a number from 0.001 to 1e+06 Hz, got 0"),
+        ({"rate_hz": True}, "layout: rate_hz: expected a number from 0.001 to 1e+06 Hz, got True"),
+        ({"rate_hz": 1e-320}, "layout: rate_hz: expected a number from 0.001 to 1e+06 Hz, got 1e-320"),
+        ({"span": [1, 2, 3]}, "layout: span: expected 6 numbers from 1e-09 to 500000"),
+        ({"span": [1, 2, 3, 4, 5, -6]}, "layout: span: expected 6 numbers from 1e-09 to 500000"),
+        ({"span": [1, 2, 3, 4, 5, 1e-320]}, "layout: span: expected 6 numbers from 1e-09 to 500000"),
+        ({"span": [1, 2, 3, 4, 5, 1e300]}, "layout: span: expected 6 numbers from 1e-09 to 500000"),
+        ({"span": "wide"}, "layout: span: expected 6 numbers from 1e-09 to 500000"),
         ([1], "layout: expected a table of layout options"),
     ],
 )
@@ -501,8 +509,11 @@ def test_ride_object():
 
 # ---- fuzzing: a Ride or a RideError, nothing else ---------------------------------------------------
 def check_ride(ride):
+    """A finite, sane ride: what every decoder must return (else RideError)."""
     assert isinstance(ride, Ride) and ride.frames > 0 and ride.dofs.shape == (ride.frames, 6)
-    assert np.all(np.isfinite(ride.dofs)) and math.isfinite(ride.rate_hz) and ride.rate_hz > 0
+    assert np.all(np.isfinite(ride.dofs)) and np.all(np.abs(ride.dofs) <= MAX_DOF_ABS)
+    assert MIN_RATE_HZ <= ride.rate_hz <= MAX_RATE_HZ
+    assert math.isfinite(ride.duration_s) and math.isfinite(1 / ride.rate_hz)
 
 
 def header_like():
@@ -539,7 +550,8 @@ def test_fuzz_decode_binary(data, layout):
 def csv_like():
     token = st.sampled_from(
         ["time", "roll", "pitch", "yaw", "heave", "surge", "sway", "x", "0", "1.5", "-2e-3", "nan", "inf", "",
-         " ", "#", "# rate_hz: 60", "# title: t", "1e999", "0.016", "\x85", "\u2028", "\r", '"roll"']
+         " ", "#", "# rate_hz: 60", "# title: t", "1e999", "0.016", "\x85", "\u2028", "\r", '"roll"', "1e308",
+         "-1e308", "1e-320", "5e-324", "# rate_hz: 1e-320", "# rate_hz: 1e308", "1e7", "1e-7"]
     )  # fmt: skip
     row = st.lists(token, max_size=9).map(",".join)
     return st.lists(row | st.text(max_size=20), max_size=8).map("\n".join)
@@ -547,7 +559,11 @@ def csv_like():
 
 def csv_with_header():
     """A real header row (any column order, maybe an extra column) over rows of mostly numbers."""
-    number = st.floats(-1e3, 1e3).map(repr) | st.sampled_from(["0", "1.5", "-2e-3", "0.2286"])
+    number = (
+        st.floats(-1e3, 1e3).map(repr)
+        | st.sampled_from(["0", "1.5", "-2e-3", "0.2286", "1e308", "1e-320", "5e-324", "1e-7"])
+        | FINITE.map(repr)  # huge and subnormal too
+    )
     cell = number | number | number | st.sampled_from(["nan", "x", "", "1e999", " 7 "])
     names = st.permutations(ride_module.CSV_COLUMNS) | st.permutations([*ride_module.CSV_COLUMNS[1:], "note"])
 
@@ -558,7 +574,9 @@ def csv_with_header():
             lambda rows: ",".join(names) + "\n" + "".join(",".join(r) + "\n" for r in rows)
         )
 
-    comments = st.sampled_from(["", "# rate_hz: 60\n", "# title: t\n# rate_hz: x\n", "\n# x\n"])
+    comments = st.sampled_from(
+        ["", "# rate_hz: 60\n", "# title: t\n# rate_hz: x\n", "\n# x\n", "# rate_hz: 1e-320\n", "# rate_hz: 1e300\n"]
+    )
     return st.builds(str.__add__, comments, names.flatmap(table))
 
 
@@ -594,3 +612,112 @@ def test_45_minutes_round_trip_through_the_binary_format():
     back = decode_binary(data, P)
     assert back.frames == frames
     assert encode_binary(back, P) == data  # decode -> encode is exact on the 16-bit grid
+
+
+# ---- sane rides only: overflow, subnormal rates, non-finite output (issue 11, items 1, 2, 9, 10) ----
+HEAD = "time,roll,pitch,yaw,heave,surge,sway\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # 2 frames 1e308 s apart: 1e-308 Hz, and the duration 2e308 s overflowed (OverflowError in analyze).
+        (HEAD + "0,0,0,0,0.2286,0,0\n1e308,0,0,0,0.2286,0,0\n", "column 1 (time): 2 frames from 0.0 to 1e+308 s are "
+         "1e-308 Hz, not a number from 0.001 to 1e+06 Hz"),
+        (HEAD + "0,0,0,0,0.2286,0,0\n1e-7,0,0,0,0.2286,0,0\n", "are 1e+07 Hz, not a number from 0.001 to 1e+06 Hz"),
+        ("# rate_hz: 1e-320\nroll,pitch,yaw,heave,surge,sway\n0,0,0,0.2286,0,0\n",
+         "line 1: rate_hz '1e-320' is not a number from 0.001 to 1e+06 Hz"),
+        ("roll,pitch,yaw,heave,surge,sway\n0,0,0,0.2286,0,0\n1e308,0,0,0.2286,0,0\n",
+         "line 3, column 1 (roll): '1e308' is beyond +-1e+06 (not a DOF in rad or m)"),
+    ],
+)  # fmt: skip
+def test_insane_csv_is_refused_naming_the_line(text, message):
+    with pytest.raises(RideError) as info:
+        decode_csv(text, source="r.csv")
+    assert one_line(info.value).startswith("r.csv: ") and message in str(info.value), str(info.value)
+
+
+def test_header_rate_and_ride_rate_must_be_sane():
+    head = struct.pack(">8sHBBdIH", b"NVMPRIDE", 1, 0, 0, 1e-320, 1, 0)
+    with pytest.raises(RideError, match=r"frame rate 1e-320 Hz is not a number from 0\.001 to 1e\+06 Hz"):
+        decode_binary(head + MOOG_BIG, P, RideLayout(header="nvmp"))
+    for rate in (1e-320, 1e-4, 2e6, math.inf):
+        with pytest.raises(RideError, match="rate_hz must be a number from 0.001 to 1e"):
+            Ride(FRAME, rate_hz=rate)
+    assert Ride(FRAME, rate_hz=MIN_RATE_HZ).duration_s == 1000.0 and Ride(FRAME, rate_hz=MAX_RATE_HZ).frames == 1
+
+
+def test_writers_refuse_what_nvmp_cannot_read_back(tmp_path):
+    # Before: encode_csv wrote "inf" (and "nan") into the CSV, which decode_csv then refused.
+    bad = np.vstack([FRAME, FRAME])
+    bad[1, SURGE] = np.inf
+    with pytest.raises(RideError, match=r"^<ride>: frame 1 surge is inf: NaN and infinity cannot be encoded"):
+        encode_csv(Ride(bad))
+    huge = np.vstack([FRAME, FRAME])
+    huge[0, ROLL] = 1e300
+    with pytest.raises(RideError, match=r"frame 0 roll is 1e\+300: beyond \+-1e\+06"):
+        encode_csv(Ride(huge, title="h"))
+    with pytest.raises(RideError, match=r"out\.csv: frame 1 surge is inf"):
+        write_ride(tmp_path / "out.csv", Ride(bad), P)
+    assert not (tmp_path / "out.csv").exists()
+
+
+any_rides = st.tuples(
+    arrays(np.float64, st.tuples(st.integers(1, 30), st.just(6)), elements=st.floats(-MAX_DOF_ABS, MAX_DOF_ABS))
+    | arrays(np.float64, st.tuples(st.integers(1, 5), st.just(6))),  # anything, inf, NaN, 1e308 too
+    st.floats(MIN_RATE_HZ, MAX_RATE_HZ) | st.floats(min_value=0, exclude_min=True),  # subnormal and huge too
+    st.text(st.characters(blacklist_categories=("Cs",)), max_size=30),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(args=any_rides, layout=st.sampled_from([lay for lay in LAYOUTS if lay.header == "nvmp"]))
+def test_every_ride_nvmp_writes_nvmp_reads_back(args, layout):
+    """Whatever a writer accepts, the reader reads back (CSV bit-exact); what it cannot, RideError refuses."""
+    dofs, rate, title = args
+    try:
+        ride = Ride(dofs, rate_hz=rate, title=title)
+        text = encode_csv(ride)
+    except RideError as exc:
+        one_line(exc)
+        sane = MIN_RATE_HZ <= rate <= MAX_RATE_HZ and np.all(np.abs(dofs) <= MAX_DOF_ABS)  # False for NaN
+        assert not sane, f"a sane ride was refused: {exc}"
+        return
+    back = decode_csv(text)
+    check_ride(back)
+    assert back.dofs.tobytes() == ride.dofs.tobytes() and back.rate_hz == ride.rate_hz and back.title == ride.title
+    again = decode_binary(encode_binary(ride, P, layout), P, layout)
+    check_ride(again)
+    assert again.frames == ride.frames and again.rate_hz == ride.rate_hz
+
+
+def test_unknown_suffixes_are_refused_for_writing_and_sniffed_for_reading(tmp_path):
+    ride = Ride(np.vstack([FRAME, FRAME]), title="t")
+    # Before: "out.xyz" silently got the binary format.
+    with pytest.raises(
+        RideError, match=r"out\.xyz: unknown ride file suffix '\.xyz': use one of \.csv, \.txt \(CSV\); "
+        r"\.ride, \.bin, \.moog, \.dat \(binary\), or say the format$",
+    ):  # fmt: skip
+        write_ride(tmp_path / "out.xyz", ride, P)
+    with pytest.raises(RideError, match=r"unknown ride file suffix '\(none\)'"):
+        write_ride(tmp_path / "noext", ride, P)
+    assert not (tmp_path / "out.xyz").exists() and not (tmp_path / "noext").exists()
+    write_ride(tmp_path / "out.xyz", ride, P, fmt="csv")
+    assert read_ride(tmp_path / "out.xyz", P).dofs.tobytes() == ride.dofs.tobytes()  # text: read as CSV
+    write_ride(tmp_path / "bin.xyz", ride, P, fmt="binary")
+    assert read_ride(tmp_path / "bin.xyz", P).frames == 2  # not text (0xFFFF, 0x8000 ...): binary
+
+
+def test_twelve_bytes_of_junk_text_are_not_a_ride(tmp_path):
+    # Before: accepted as one binary frame (12 bytes = 6 counts) because anything not .csv was binary.
+    junk = b"hello world\n"
+    for name in ("junk.txt", "junk", "junk.TXT"):
+        (tmp_path / name).write_bytes(junk)
+        with pytest.raises(RideError, match=r"junk(\.txt|\.TXT)?: line 1: the header row has no 'roll' column"):
+            read_ride(tmp_path / name, P)
+        with pytest.raises(RideError, match=r"^junk(\.txt|\.TXT)?: line 1: the header row has no 'roll' column"):
+            decode_upload(name, junk, P)
+    # A binary ride's size must be whole frames, and the text sniff never misreads real counts.
+    with pytest.raises(RideError, match="13 bytes is not a whole number of 12-byte frames"):
+        decode_upload("x", junk + b"\xff", P)
+    assert decode_upload("x", MOOG_BIG, P).frames == 1
