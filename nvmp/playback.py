@@ -7,11 +7,21 @@ Pure state and arithmetic, no I/O: the session asks `pose()` every simulation fr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 SPEED_MIN, SPEED_MAX = 0.25, 4.0
+
+
+def _finite(value: float, what: str) -> float:
+    # The clock's state must stay finite: one NaN position makes every later pose NaN (and int()
+    # of it raises), so a bad value is refused where it enters, not discovered in the tick.
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{what} must be a finite number, not {value}")
+    return value
 
 
 @dataclass
@@ -28,7 +38,7 @@ class Playback:
         self.dofs = np.asarray(self.dofs, dtype=np.float64)
         if self.dofs.ndim != 2 or self.dofs.shape[1] != 6 or len(self.dofs) == 0:
             raise ValueError(f"a ride needs frames of six DOFs, got shape {self.dofs.shape}")
-        if not self.rate_hz > 0:
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
             raise ValueError(f"ride rate must be positive, got {self.rate_hz}")
 
     @property
@@ -60,10 +70,13 @@ class Playback:
         self.position = 0.0
 
     def set_speed(self, speed: float) -> None:
-        self.speed = float(np.clip(speed, SPEED_MIN, SPEED_MAX))
+        """Playback speed, clamped to SPEED_MIN..SPEED_MAX; NaN or inf is refused (ValueError)."""
+        self.speed = min(max(_finite(speed, "speed"), SPEED_MIN), SPEED_MAX)
 
     def seek(self, seconds: float) -> None:
-        self.position = float(np.clip(seconds * self.rate_hz, 0.0, self.frames - 1))
+        """Go to `seconds` into the ride, clamped to its length; NaN or inf is refused (ValueError)."""
+        position = _finite(seconds, "seek time") * self.rate_hz
+        self.position = min(max(position, 0.0), float(self.frames - 1))
 
     def advance(self, dt: float) -> None:
         """Move the clock by dt seconds of simulation time (if playing)."""

@@ -26,6 +26,12 @@ class ScenePose:
     leg_positions: np.ndarray  # (N, 12, 3): cylinders A-F, then pistons A-F
     leg_wxyzs: np.ndarray  # (N, 12, 4)
 
+    def take(self, rows: list[int]) -> ScenePose:
+        """The transforms of some of the N platforms, in the order given."""
+        return ScenePose(
+            self.frame_position[rows], self.frame_wxyz[rows], self.leg_positions[rows], self.leg_wxyzs[rows]
+        )
+
 
 def leg_scales(
     cylinder_length: float, cylinder_radius: float, piston_length: float, piston_radius: float

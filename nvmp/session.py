@@ -11,8 +11,10 @@ forwards GUI events into sessions and the frame reports out to the browsers.
 from __future__ import annotations
 
 import itertools
+import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,7 +23,7 @@ from nvmp.demo_motion import demo_pose
 from nvmp.joystick_device import DeviceInfo, DeviceState
 from nvmp.joystick_mapping import JoystickCommand, Mapping, dof_commands
 from nvmp.kinematics import positions
-from nvmp.limits import leg_bounds
+from nvmp.limits import clamp_dofs, leg_bounds
 from nvmp.motion import limit_step
 from nvmp.platform import Platform
 from nvmp.playback import Playback
@@ -163,7 +165,7 @@ class Session:
     # ---- inputs (called from GUI callbacks) ------------------------------------------------
     def _set_target(self, target: np.ndarray, speed: float = 1.0) -> None:
         self.last_input = time.perf_counter()
-        self.target = np.clip(target, self.platform.dof_min, self.platform.dof_max)
+        self.target = clamp_dofs(self.platform, target)
         self.speed = speed
         self._leave_park()
 
@@ -171,7 +173,7 @@ class Session:
         """Keyboard input while another machine state drives: continue from where it is."""
         if self.machine_state != "keyboard":
             self.machine_state = "keyboard"
-            self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            self.target = clamp_dofs(self.platform, self.pose)
 
     def press(self, dof: int, direction: int) -> None:
         """A hotkey: one step of the DOF, positive (lower case) or negative (Shift)."""
@@ -218,7 +220,7 @@ class Session:
             self.machine_state = state
             if state == "keyboard":
                 # Hold where the platform is; it never jumps on a switch.
-                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+                self.target = clamp_dofs(self.platform, self.pose)
             elif state == "joystick" and self.joystick is not None:
                 self.joystick.start(self.pose)  # rate mode integrates on from here
             self.speed = 1.0
@@ -250,7 +252,7 @@ class Session:
             self.joystick_device = self.joystick_state = None
             self.joystick_lost = None
             if self.machine_state == "joystick":
-                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+                self.target = clamp_dofs(self.platform, self.pose)
                 self.machine_state = "keyboard"
 
     def joystick_unplugged(self) -> None:
@@ -328,7 +330,7 @@ class Session:
         if self.joystick_lost is not None:
             lost_at, held = self.joystick_lost
             if self.sim_time - lost_at < JOYSTICK_HOLD_S:
-                return np.clip(held, self.platform.dof_min, self.platform.dof_max)
+                return clamp_dofs(self.platform, held)
             self.speed = RETURN_SPEED
             return self.platform.neutral
         return self.target  # joystick chosen but no device selected yet: hold
@@ -339,7 +341,7 @@ class Session:
         with self.lock:
             self.last_input = time.perf_counter()
             self.network = source
-            self.network_target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            self.network_target = clamp_dofs(self.platform, self.pose)
             self.machine_state = "network"
             self.speed = 1.0
             self._leave_park()
@@ -348,7 +350,7 @@ class Session:
         with self.lock:
             self.network = None
             if self.machine_state == "network":
-                self.target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+                self.target = clamp_dofs(self.platform, self.pose)
                 self.machine_state = "keyboard"
 
     def _follow(self) -> None:
@@ -359,7 +361,7 @@ class Session:
         if target is not None:
             self.network_target = np.asarray(target, dtype=float)
         elif self.network_target is None or self._network_fresh:
-            self.network_target = np.clip(self.pose, self.platform.dof_min, self.platform.dof_max)
+            self.network_target = clamp_dofs(self.platform, self.pose)
         self._network_fresh = target is not None
 
     _network_fresh = False
@@ -452,11 +454,62 @@ class Session:
 
 @dataclass
 class StepResult:
-    """Per-session reports and the batch of scene transforms of one tick (same order)."""
+    """Per-session reports and the batch of scene transforms of one tick (same order).
+
+    A session whose part of the tick failed is absent (it holds and was told, see
+    `Simulation.step`), so `sessions` may be fewer than were connected."""
 
     sessions: list[Session]
     reports: list[FrameReport]
     scene: ScenePose | None
+
+
+@dataclass
+class Gathered:
+    """The sessions' inputs to one tick as (N, ...) arrays: what the batched stages read.
+
+    The batched stages only read this (never a Session), so a tick can be re-run for any subset
+    of sessions, which is how one session's failure is kept from the others."""
+
+    pose: np.ndarray  # (N, 6)
+    velocity: np.ndarray  # (N, 6)
+    target: np.ndarray  # (N, 6)
+    speed: np.ndarray  # (N, 1)
+    bypass: np.ndarray  # (N,) bool: the pure-heave stretch between park and neutral
+    scaling: list[str | None]  # scaling method, None: off
+    previous: np.ndarray  # (N, telemetry.WIDTH) the previous frame's telemetry row
+    dof_rates: np.ndarray  # (N, 6)
+
+    def take(self, rows: list[int]) -> Gathered:
+        return Gathered(
+            self.pose[rows], self.velocity[rows], self.target[rows], self.speed[rows], self.bypass[rows],
+            [self.scaling[i] for i in rows], self.previous[rows], self.dof_rates[rows],
+        )  # fmt: skip
+
+
+@dataclass
+class Frame:
+    """What the batched stages computed for N sessions (arrays in Gathered's order)."""
+
+    new_pose: np.ndarray
+    new_velocity: np.ndarray
+    commanded: np.ndarray
+    shown: np.ndarray
+    scaled: tuple[list, list, list, list]  # cycles, dml, excess, factor per session
+    input_lengths: np.ndarray
+    lengths: np.ndarray
+    out_of_range: np.ndarray
+    violated: list[bool]
+    moved: list[bool]
+    rows: np.ndarray
+    dof_rates: np.ndarray
+    force_over: list[bool]
+    scene: ScenePose
+
+
+# How often a session's failure is printed to the server log: the first one of each kind, then a
+# count at most this often (a failure repeating every frame must not print 60 lines a second).
+FAULT_LOG_S = 10.0
 
 
 class Simulation:
@@ -480,6 +533,8 @@ class Simulation:
         self.dt = 1.0 / rate_hz
         self._sessions: dict[int, Session] = {}
         self._lock = threading.Lock()
+        self.faults = 0  # session failures contained since start (each one held that session)
+        self._fault_log: dict[tuple[int, str, str], list[float]] = {}  # key -> [last printed, count since]
 
     def add(self, session: Session | None = None) -> Session:
         session = session or Session(self.platform)
@@ -490,6 +545,8 @@ class Simulation:
     def remove(self, session_id: int) -> None:
         with self._lock:
             self._sessions.pop(session_id, None)
+            for key in [k for k in self._fault_log if k[0] == session_id]:
+                del self._fault_log[key]
 
     @property
     def sessions(self) -> list[Session]:
@@ -497,63 +554,119 @@ class Simulation:
             return list(self._sessions.values())
 
     def step(self) -> StepResult:
-        sessions = self.sessions
+        """One frame for every session: gather -> guard -> clamp -> limit -> scale -> IK ->
+        telemetry -> report.
+
+        A failure in one session's part (its input source, its report) or in a batched stage
+        because of one session's data costs that session alone: it holds where it is, is told
+        (a notice in its tab) and is left out of this frame; the others' frame goes on."""
+        sessions, rows = [], []
+        for s in self.sessions:
+            row = self._contained(s, "input", self._gather, s)
+            if row is not None:
+                sessions.append(s)
+                rows.append(row)
         if not sessions:
             return StepResult([], [], None)
-        p = self.platform
-        n = len(sessions)
-        pose = np.empty((n, 6))
-        velocity = np.empty((n, 6))
-        target = np.empty((n, 6))
-        speed = np.empty((n, 1))
-        bypass = np.zeros(n, dtype=bool)
-        demo = []
-        for i, s in enumerate(sessions):
-            with s.lock:
-                s.sim_time += self.dt
-                if s.machine_state == "network" and s.network is not None:
-                    s._follow()
-                pose[i], velocity[i] = s.pose, s.velocity
-                if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
-                    s.playback.advance(self.dt)
-                elif s.machine_state == "joystick" and s.mode == "normal" and s.joystick_driving:
-                    s.joystick.update(s.joystick_state.axes, self.dt)
-                if s.follows_demo:
-                    demo.append(i)  # computed for all demo sessions at once below
+        sessions, gathered = self._targets(sessions, rows)
+        try:
+            frame = self._frame(gathered)
+        except Exception:
+            # One session's state broke a batched stage: find it by stepping each alone (pure,
+            # so re-running is harmless), hold it, and step the rest together.
+            keep = []
+            for i, s in enumerate(sessions):
+                try:
+                    self._frame(gathered.take([i]))
+                except Exception as exc:
+                    self._fault(s, "motion", exc, reset=True)
                 else:
-                    target[i] = s.current_target()
-                speed[i] = s.speed  # after the target: a lost joystick's glide sets it there
-                bypass[i] = s.bypass_limits
+                    keep.append(i)
+            sessions, gathered = [sessions[i] for i in keep], gathered.take(keep)
+            if not sessions:
+                return StepResult([], [], None)
+            frame = self._frame(gathered)
+        kept, reports = [], []
+        for i, s in enumerate(sessions):
+            report = self._contained(s, "report", self._report, s, frame, i)
+            if report is not None:
+                kept.append(i)
+                reports.append(report)
+        scene = frame.scene if len(kept) == len(sessions) else frame.scene.take(kept)
+        return StepResult([sessions[i] for i in kept], reports, scene)
+
+    # ---- stage 1: gather (per session, under its lock) ---------------------------------------
+    def _gather(self, s: Session) -> tuple:
+        """Advance the session's input source by dt and read what the batched stages need."""
+        with s.lock:
+            s.sim_time += self.dt
+            if s.machine_state == "network" and s.network is not None:
+                s._follow()
+            if s.machine_state == "ride file" and s.playback is not None and s.mode == "normal":
+                s.playback.advance(self.dt)
+            elif s.machine_state == "joystick" and s.mode == "normal" and s.joystick_driving:
+                s.joystick.update(s.joystick_state.axes, self.dt)
+            demo = s.sim_time + s.demo_phase if s.follows_demo else None
+            target = None if demo is not None else np.asarray(s.current_target(), dtype=float)
+            previous = s.last.telemetry if s.last is not None else s.start_row
+            # s.speed is read after the target: a lost joystick's glide sets it there.
+            return (
+                s.pose, s.velocity, target, demo, s.speed,
+                s.bypass_limits, s.method if s.scaling else None, previous, s.dof_rates,
+            )  # fmt: skip
+
+    def _targets(self, sessions: list[Session], rows: list[tuple]) -> tuple[list[Session], Gathered]:
+        """Stack the gathered rows; compute the demo targets at once; guard non-finite targets."""
+        p = self.platform
+        pose, velocity, targets, demos, speed, bypass, scaling, previous, dof_rates = zip(*rows, strict=True)
+        n = len(sessions)
+        target = np.empty((n, 6))
+        demo = [i for i in range(n) if demos[i] is not None]
+        for i in range(n):
+            if targets[i] is not None:
+                target[i] = targets[i]
         if demo:
-            times = np.array([sessions[i].sim_time + sessions[i].demo_phase for i in demo])
-            target[demo] = demo_pose(p, times)
+            target[demo] = demo_pose(p, np.array([demos[i] for i in demo]))
+        g = Gathered(
+            np.array(pose, dtype=float), np.array(velocity, dtype=float), target,
+            np.array(speed, dtype=float).reshape(n, 1), np.array(bypass, dtype=bool), list(scaling),
+            np.array(previous, dtype=float), np.array(dof_rates, dtype=float),
+        )  # fmt: skip
         # A target that is not finite (a bug in any source; inf as much as NaN) holds the pose:
         # NaN in the limiter's state would freeze the platform for good, and inf clamped would
-        # drive it to a limit.
-        broken = ~np.isfinite(target).all(axis=1)
+        # drive it to a limit. A speed that is not a finite fraction in (0, 1] holds as well.
+        broken = ~np.isfinite(g.target).all(axis=1) | ~((g.speed[:, 0] > 0) & (g.speed[:, 0] <= 1))
         if broken.any():
-            target[broken] = pose[broken]
+            g.target[broken] = g.pose[broken]
+            g.speed[broken] = RETURN_SPEED
         for i in np.flatnonzero(broken != [s.target_broken for s in sessions]):
             s = sessions[i]
             with s.lock:
                 s.target_broken = bool(broken[i])  # one notice per spell, not one per frame
                 if s.target_broken:
                     if not np.isfinite(s.target).all():  # the keyboard's own target: held from here
-                        s.target = np.clip(pose[i], p.dof_min, p.dof_max)
+                        s.target = clamp_dofs(p, g.pose[i])
                     s.notices.append(f"the {s.machine_state} input gave a pose that is not a finite number; holding")
+        return sessions, g
+
+    # ---- stages 2-6: batched over the sessions, pure (arrays in, arrays out) -----------------
+    def _frame(self, g: Gathered) -> Frame:
+        p = self.platform
+        bypass = g.bypass[:, None]
         # Targets beyond the software limits (a ride file, a network stream: both may ask for
         # more) are clamped BEFORE the limiter, so it brakes toward the limit in time; clamping
         # only its output would stop the pose dead at the limit (an acceleration spike) and let
         # the internal pose run on past it.
-        target = np.where(bypass[:, None], target, np.clip(target, p.dof_min, p.dof_max))
-        new_pose, new_velocity = limit_step(p, pose, velocity, target, self.dt, speed)
-        commanded = np.where(bypass[:, None], new_pose, np.clip(new_pose, p.dof_min, p.dof_max))
+        target = np.where(bypass, g.target, clamp_dofs(p, g.target))
+        new_pose, new_velocity = limit_step(p, g.pose, g.velocity, target, self.dt, g.speed)
+        commanded = np.where(bypass, new_pose, clamp_dofs(p, new_pose))
         shown = commanded.copy()
+        n = len(shown)
         # Per-session scaling report as plain lists (cycles, dml, excess, factor); legal or
         # unscaled sessions keep the defaults.
         cycles, dml, excess, factor = [0] * n, [0.0] * n, [False] * n, [1.0] * n
         for method in SCALING_METHODS:
-            idx = [i for i, s in enumerate(sessions) if s.scaling and s.method == method and not bypass[i]]
+            idx = [i for i in range(n) if g.scaling[i] == method and not g.bypass[i]]
             if idx:
                 result = scale(p, commanded[idx], method=method)
                 shown[idx] = result.dofs
@@ -570,39 +683,82 @@ class Simulation:
         ik = p.inverse(shown)
         lo, hi = leg_bounds(p)
         out_of_range = (input_lengths < lo) | (input_lengths > hi)
-        violated = out_of_range.any(axis=1).tolist()
-        previous = np.array([s.last.telemetry if s.last is not None else s.start_row for s in sessions])
-        moved = (previous[:, DOFS] != shown).any(axis=1).tolist()
+        moved = (g.previous[:, DOFS] != shown).any(axis=1).tolist()
         origins = positions(p, shown)
         transforms = scene_pose(ik, shown, origins)
-        dof_rates = np.array([s.dof_rates for s in sessions])
-        rows, dof_rates, force_over = frame_telemetry(p, commanded, shown, ik, origins, previous, dof_rates, self.dt)
-        force_over = force_over.tolist()
-        reports = []
-        for i, s in enumerate(sessions):
-            report = FrameReport(
-                commanded=commanded[i],
-                dofs=shown[i],
-                lengths=ik.lengths[i],
-                input_lengths=input_lengths[i],
-                out_of_range=out_of_range[i],
-                violated=violated[i],
-                cycles=cycles[i],
-                dml=dml[i],
-                excess=excess[i],
-                factor=factor[i],
-                danger=s.color_coding and violated[i],
-                moved=moved[i],
-                telemetry=rows[i],
-                force_over=force_over[i],
+        rows, dof_rates, force_over = frame_telemetry(
+            p, commanded, shown, ik, origins, g.previous, g.dof_rates, self.dt
+        )
+        if not all(np.isfinite(a).all() for a in (new_pose, new_velocity, shown, rows)):
+            bad = np.flatnonzero(~(np.isfinite(shown).all(axis=1) & np.isfinite(rows).all(axis=1)))
+            raise FloatingPointError(f"non-finite pose or telemetry for {len(bad)} platform(s)")
+        return Frame(
+            new_pose, new_velocity, commanded, shown, (cycles, dml, excess, factor), input_lengths, ik.lengths,
+            out_of_range, out_of_range.any(axis=1).tolist(), moved, rows, dof_rates, force_over.tolist(), transforms,
+        )  # fmt: skip
+
+    # ---- stage 7: report (per session, under its lock) ----------------------------------------
+    def _report(self, s: Session, f: Frame, i: int) -> FrameReport:
+        cycles, dml, excess, factor = f.scaled
+        report = FrameReport(
+            commanded=f.commanded[i],
+            dofs=f.shown[i],
+            lengths=f.lengths[i],
+            input_lengths=f.input_lengths[i],
+            out_of_range=f.out_of_range[i],
+            violated=f.violated[i],
+            cycles=cycles[i],
+            dml=dml[i],
+            excess=excess[i],
+            factor=factor[i],
+            danger=s.color_coding and f.violated[i],
+            moved=f.moved[i],
+            telemetry=f.rows[i],
+            force_over=f.force_over[i],
+        )
+        with s.lock:
+            s.pose, s.velocity = f.new_pose[i], f.new_velocity[i]
+            s.last = report
+            s.dof_rates = f.dof_rates[i]
+            s.history.append(s.sim_time, f.rows[i])
+            s.advance()
+            if s.recorder is not None:
+                self._record(s, f.shown[i])
+        return report
+
+    # ---- containment ---------------------------------------------------------------------------
+    def _contained(self, s: Session, stage: str, fn: Callable, *args: object) -> object | None:
+        try:
+            return fn(*args)
+        except Exception as exc:
+            self._fault(s, stage, exc)
+            return None
+
+    def _fault(self, s: Session, stage: str, exc: Exception, reset: bool = False) -> None:
+        """Hold a session whose part of a tick failed, tell its tab, log it without flooding."""
+        self.faults += 1
+        p = self.platform
+        with s.lock:
+            state = s.machine_state
+            if reset or not np.isfinite(s.pose).all() or not np.isfinite(s.velocity).all():
+                # Its motion state broke a batched stage: back to the last pose it showed, at rest.
+                s.pose = (s.last.commanded if s.last is not None else p.park).copy()
+                s.velocity = np.zeros(6)
+            if s.mode in ("to_park", "rising"):
+                s.mode = "normal"
+            s.machine_state = "keyboard"  # the failing source is let go: it cannot fail every frame
+            s.target = clamp_dofs(p, s.pose)
+            s.speed = RETURN_SPEED
+            s.notices.append(
+                f"the {state} input failed ({type(exc).__name__}: {exc}); the platform holds where it is "
+                "(machine state keyboard)"
             )
-            with s.lock:
-                s.pose, s.velocity = new_pose[i], new_velocity[i]
-                s.last = report
-                s.dof_rates = dof_rates[i]
-                s.history.append(s.sim_time, rows[i])
-                s.advance()
-                if s.recorder is not None:
-                    self._record(s, shown[i])
-            reports.append(report)
-        return StepResult(sessions, reports, transforms)
+        key = (s.id, stage, type(exc).__name__)
+        now = time.monotonic()
+        last = self._fault_log.get(key)
+        if last is None or now - last[0] >= FAULT_LOG_S:
+            again = f" ({last[1]} more since)" if last is not None and last[1] else ""
+            print(f"nvmp: trainee #{s.id}'s {stage} failed, held: {exc!r}{again}", file=sys.stderr)
+            self._fault_log[key] = [now, 0]
+        else:
+            last[1] += 1

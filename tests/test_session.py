@@ -262,3 +262,89 @@ def test_a_non_finite_target_holds_the_pose_with_a_notice_and_the_platform_recov
     s.set_dof(ROLL, 0.0)
     settle(sim, 120)
     assert s.pose[ROLL] == pytest.approx(0.0, abs=1e-9)
+
+
+def _attacked(sim, victim_frames=60):
+    """Two settled sessions; returns their reports per frame over `victim_frames` frames."""
+    reports = settle(sim, victim_frames)
+    return [{id(s): r for s, r in zip(sim.sessions, frame, strict=False)} for frame in reports]
+
+
+def _ride_session(sim):
+    from nvmp.playback import Playback
+
+    s = sim.add()
+    t = np.arange(600) / 60
+    dofs = np.tile(P.neutral, (600, 1))
+    dofs[:, ROLL] = 0.1 * np.sin(t)
+    s.load_ride(Playback(dofs, title="sine"), play=True)
+    return s
+
+
+def test_a_nan_from_one_tab_costs_that_tab_alone():
+    """Issue 11.3: a NaN playback position used to raise in the tick and freeze every tab."""
+    sim = Simulation(P)
+    other = sim.add()
+    attacker = _ride_session(sim)
+    settle(sim, 400)
+    other.set_dof(ROLL, 0.12)
+    attacker.playback.position = float("nan")  # what seek(nan) did before it was refused
+    counts = {other.id: 0, attacker.id: 0}
+    for _ in range(120):
+        result = sim.step()
+        for s in result.sessions:
+            counts[s.id] += 1
+    assert counts[other.id] == 120  # the other tab never missed a frame
+    assert other.pose[ROLL] == pytest.approx(0.12, abs=1e-9)  # and got where it was going
+    assert attacker.machine_state == "keyboard" and np.isfinite(attacker.pose).all()
+    assert counts[attacker.id] == 119  # it missed the failed frame only, then holds
+    assert sum("failed" in n for n in attacker.notices) == 1
+    assert sim.faults == 1
+
+
+def test_a_failing_input_source_is_let_go_and_logged_once(capsys):
+    sim = Simulation(P)
+    other, s = sim.add(), sim.add()
+    settle(sim, 400)
+
+    class Broken:
+        label = "broken"
+
+        def follow(self, pose):
+            raise RuntimeError("socket on fire")
+
+    s.follow_network(Broken())
+    held = s.pose.copy()
+    for _ in range(60):
+        assert other in sim.step().sessions
+    assert s.machine_state == "keyboard" and np.allclose(s.pose, held)
+    assert capsys.readouterr().err.count("socket on fire") == 1
+
+
+def test_a_session_whose_state_breaks_a_batched_stage_is_reset_and_the_rest_step_together():
+    sim = Simulation(P)
+    a, b, c = sim.add(), sim.add(), sim.add()
+    settle(sim, 400)
+    b.set_dof(ROLL, 0.05)
+    last_good = a.last.commanded.copy()
+    a.velocity = np.full(6, np.nan)  # poisons limit_step for this row only
+    result = sim.step()
+    assert result.sessions == [b, c] and len(result.reports) == 2
+    assert result.scene.frame_position.shape == (2, 3)
+    assert np.array_equal(a.pose, last_good) and not a.velocity.any()
+    assert sum("failed" in n for n in a.notices) == 1
+    assert len(sim.step().sessions) == 3  # held, it steps again
+
+
+def test_playback_refuses_non_finite_speed_and_seek():
+    from nvmp.playback import Playback
+
+    p = Playback(np.zeros((10, 6)))
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError, match="finite"):
+            p.seek(bad)
+        with pytest.raises(ValueError, match="finite"):
+            p.set_speed(bad)
+    assert p.position == 0.0 and p.speed == 1.0
+    with pytest.raises(ValueError):
+        Playback(np.zeros((10, 6)), rate_hz=float("inf"))
