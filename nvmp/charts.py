@@ -7,6 +7,7 @@ for the export button, so an exported picture never depends on the browser.
 
 from __future__ import annotations
 
+import csv
 import io
 from dataclasses import dataclass
 
@@ -15,7 +16,7 @@ import numpy as np
 from nvmp.dofs import DOF_NAMES
 from nvmp.limits import envelope_leg_rates
 from nvmp.platform import Platform
-from nvmp.telemetry import GROUPS
+from nvmp.telemetry import GROUPS, column_names
 
 DOF_COLORS = ("#d62728", "#2ca02c", "#1f77b4", "#9467bd", "#ff7f0e", "#17becf")
 XYZ_COLORS = ("#d62728", "#2ca02c", "#1f77b4")
@@ -146,3 +147,16 @@ def render_png(spec: ChartSpec, t: np.ndarray, rows: np.ndarray, width_px: int =
     out = io.BytesIO()
     fig.savefig(out, format="png")
     return out.getvalue()
+
+
+def window_csv(platform: Platform, t: np.ndarray, rows: np.ndarray) -> bytes:
+    """The charts' window as CSV: time and every telemetry column, at full rate, %.9g.
+
+    Written with the csv module: column names hold commas ("velocity (m/s, rad/s)"), which a
+    hand-joined header left unquoted (67 header fields for 52 per row)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["time (s)", *column_names(platform)])
+    body = np.column_stack([np.asarray(t, dtype=np.float64), np.asarray(rows, dtype=np.float64)])
+    writer.writerows([f"{v:.9g}" for v in row] for row in body.tolist())
+    return out.getvalue().encode()
