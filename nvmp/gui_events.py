@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
+from typing import Any
 
 import viser
 
@@ -17,6 +18,20 @@ def user_only(
     """
 
     def callback(event: viser.GuiEvent) -> None:
+        if event.client is not None and not syncing():
+            action()
+
+    return callback
+
+
+def user_only_async(
+    action: Callable[[], None], syncing: Callable[[], bool] = lambda: False
+) -> Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]:
+    """`user_only` as a coroutine function: viser then awaits it on its event loop instead of
+    queueing it behind other callbacks in its shared thread pool. `action` runs on that loop, so it
+    must be quick and never block (no waiting on locks, files or the network)."""
+
+    async def callback(event: viser.GuiEvent) -> None:
         if event.client is not None and not syncing():
             action()
 

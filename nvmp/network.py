@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hmac
 import secrets
+import struct
 import threading
 import time
 from collections import deque
@@ -151,6 +152,10 @@ PARK_ON_EXIT_S = 30.0  # how long shutting down waits for an engaged base to par
 EXIT_SILENCE_S = 2.0  # ... unless the base has not answered for this long
 
 
+_NO_PARK = ("disarmed", "fault", "resetting")  # phases in which host.park() does nothing
+_PARK_WORD = struct.pack(">I", mi.PARK)
+
+
 class MoogOutput:
     """One tab's motion to a real 6DOF2000E through `MoogHost`'s sequence and safety gate.
 
@@ -184,7 +189,14 @@ class MoogOutput:
         # the motion the base really got, which a receiver's clock only sees through its own
         # scheduling jitter.
         self.sent: deque[tuple[float, np.ndarray]] = deque(maxlen=600)
-        self._stop = threading.Event()
+        # STOP must not wait behind anything: stop() sets this flag (read by the thread without the
+        # lock) and wakes the thread, which sends the first PARK at once instead of at its next period.
+        self._park_requested = False
+        self._wake = threading.Event()  # the thread waits on it between commands
+        # Held by the thread from its last look at the stop flag to the send, and by stop() for
+        # its PARK: no command decided before a stop can follow that stop's PARK.
+        self._sending = threading.Lock()  # tiny: a flag check and a send
+        self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nvmp-moog-output", daemon=True)
         self._thread.start()
 
@@ -209,9 +221,28 @@ class MoogOutput:
         return None
 
     def stop(self) -> None:
-        """The stop button (anybody): park the base now."""
-        with self._lock:
-            self.host.park()
+        """The stop button (anybody): park the base now. Never blocks (only non-blocking lock
+        attempts), and waits for no other thread: the first PARK leaves from the caller's thread
+        (under a busy thread each switch to another costs up to the 5 ms switch interval), unless
+        the output thread is in the instant between its last check and its send, in which case
+        that thread, woken at once, sends it right after."""
+        self._park_requested = True  # read by the thread without the lock
+        try:
+            # The phase and the last pose sent are read without the lock (attributes replaced
+            # whole); an armed host parks whatever it is doing, as host.park() decides.
+            if self.host.phase not in _NO_PARK and self._sending.acquire(blocking=False):
+                try:
+                    self.sender.send(mi.encode_command(mi.PARK, self.host.gate.moog))
+                finally:
+                    self._sending.release()
+            # The phase shows "parking" at once if the lock is free; if it is not, the thread parks.
+            if self._lock.acquire(blocking=False):
+                try:
+                    self.host.park()
+                finally:
+                    self._lock.release()
+        finally:
+            self._wake.set()
 
     def reset(self, token: str) -> str | None:
         if not self.authorised(token):
@@ -226,6 +257,8 @@ class MoogOutput:
             if self.session is session:
                 self.host.park()
                 self.session = None
+                self._park_requested = True  # the first PARK at once, as for stop()
+                self._wake.set()
 
     def offer(self, now: float, desired: np.ndarray | None) -> None:
         """The loop's newest displayed pose of the armed tab (None: it has none this frame)."""
@@ -235,20 +268,25 @@ class MoogOutput:
     def _run(self) -> None:
         last = -np.inf
         failures = 0  # consecutive errors of the step below
-        while not self._stop.is_set():
-            # Never closer than one period to the previous command; a late wake-up is not caught up.
+        while True:
+            self._wake.clear()  # before the checks: a stop() from here on wakes the wait below
+            if self._closing.is_set():
+                return
+            urgent = self._park_requested
+            self._park_requested = False
+            # Never closer than one period to the previous command (a late wake-up is not caught
+            # up), except the first PARK after a stop: it carries no motion.
             wait = last + self.period - time.perf_counter()
-            if wait > 0:
-                self._stop.wait(wait)
+            if wait > 0 and not urgent:
+                self._wake.wait(wait)
                 continue
-            now = time.perf_counter()
-            last = now
             try:
                 # Spaced from when the previous command really left, not from when it was decided:
                 # a thread preempted between the two must not send the next one early.
-                last = self._step(now) or now
+                last = self._step(urgent) or time.perf_counter()
                 failures = 0
             except Exception as exc:  # a bug here must not end the commands (the base would fault)
+                last = time.perf_counter()
                 failures += 1
                 self.errors += 1
                 error = f"output error: {type(exc).__name__}: {exc}"
@@ -260,8 +298,8 @@ class MoogOutput:
                     self.host.last_event = f"{error} ({failures} in a row): parking"
                     self.sender.send(mi.encode_command(mi.PARK, self.host.gate.moog))
 
-    def _step(self, now: float) -> float | None:
-        """One command to the base, if the host sequence has one. Returns when it left."""
+    def _replies(self) -> mi.Reply | None:
+        """The newest reply waiting (decoded), counting unreadable ones."""
         reply = None
         for data in self.sender.receive():
             try:
@@ -270,16 +308,31 @@ class MoogOutput:
                 self.bad_replies += 1
                 if exc.reply is not None:  # readable words, feedback not finite: the host parks
                     reply = exc.reply
+        return reply
+
+    def _step(self, park: bool = False) -> float | None:
+        """One command to the base, if the host sequence has one. Returns when it left.
+
+        `park`: a stop was requested; the PARK goes out before the replies are read, since each
+        receive call gives the GIL away (one switch interval, 5 ms, under a busy thread).
+        """
+        reply = None if park else self._replies()
         offer = self._offer
         desired, desired_time = (None, None) if offer is None else offer
         with self._lock:
+            if park:
+                self.host.park()
             if self.session is None:
                 desired = None
+            # Sampled after the replies were read: the motion is reckoned to (nearly) the send.
+            now = time.perf_counter()
             command = self.host.step(now, desired, reply, desired_time)
         if command is None:
             return None
-        self.sender.send(command)
-        sent = time.perf_counter()
+        with self._sending:
+            if self._park_requested and command[:4] != _PARK_WORD:
+                return None  # a stop since this was decided: its PARK left already, nothing follows it
+            sent = self.sender.send_timed(command)
         with self._lock:
             self.host.command_sent(sent)
         self.sent.append((sent, self.host.gate.pose.copy()))
@@ -313,7 +366,8 @@ class MoogOutput:
                         break  # no base there (or it does not answer): nothing more to wait for
                     time.sleep(0.05)
         finally:  # also after a second Ctrl+C in the wait
-            self._stop.set()
+            self._closing.set()
+            self._wake.set()
             self._thread.join(timeout=2)
             self.sender.close()
 
@@ -354,12 +408,12 @@ class NetworkRoles:
         if self.output is not None:
             self.output.forget(session)  # parks if this tab was armed
 
-    def close(self) -> None:
+    def close(self, park_timeout: float = PARK_ON_EXIT_S) -> None:
         # The output first: while it parks a base (possibly this server's own virtual one) the
         # listeners are still there to answer it.
         try:
             if self.output is not None:
-                self.output.close()
+                self.output.close(park_timeout)
         finally:
             for role in (self.moog_base, self.frames):
                 if role is not None:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import html
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
+from typing import Any
 
 import viser
 
-from nvmp.gui_events import user_only
+from nvmp.gui_events import user_only, user_only_async
 from nvmp.network import FrameInputService, MoogBaseService, MoogOutput
 from nvmp.session import Session
 
@@ -34,12 +35,17 @@ class NetworkPanel:
                 self.follow.on_update(self._user(self._select))
             if output is not None:
                 self.token = gui.add_text("Operator token", "")
-                gui.add_button("Arm: send this platform to the motion base").on_click(self._user(self._arm))
-                gui.add_button("STOP: park the motion base", color="red").on_click(self._user(self._stop))
-                gui.add_button("Reset base faults").on_click(self._user(self._reset))
+                # On viser's event loop (async callbacks), not behind other tabs' work in its shared
+                # thread pool: each does only quick, non-blocking work (STOP: a flag, a datagram).
+                gui.add_button("Arm: send this platform to the motion base").on_click(self._now(self._arm))
+                gui.add_button("STOP: park the motion base", color="red").on_click(self._now(self._stop))
+                gui.add_button("Reset base faults").on_click(self._now(self._reset))
 
     def _user(self, action: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
         return user_only(action, lambda: self._syncing)
+
+    def _now(self, action: Callable[[], None]) -> Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]:
+        return user_only_async(action, lambda: self._syncing)
 
     def _select(self) -> None:
         label = self.follow.value

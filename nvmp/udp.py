@@ -227,6 +227,13 @@ class UdpSender:
         self.counters.add("sent")
         return True
 
+    def send_timed(self, data: bytes) -> float:
+        """Send; returns when it left (perf_counter read just before the call: the send gives the
+        GIL away, and reading the clock after it would add another thread's turn of up to 5 ms)."""
+        t = time.perf_counter()
+        self.send(data)
+        return t
+
     def receive(self, limit: int = 1000) -> list[bytes]:
         """Every datagram waiting (at most `limit`), oldest first; oversize ones are counted and dropped."""
         out: list[bytes] = []

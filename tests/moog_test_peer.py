@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import sys
 import threading
 import time
 
@@ -25,6 +26,11 @@ RESET, INHIBIT, MDA_MODE, NEW_POSITION = 160, 150, 140, 130
 POWER_UP, IDLE, STANDBY, ENGAGED, PARKING = 0, 1, 2, 3, 7
 FAULT1, FAULT2, FAULT3, DISABLED, INHIBITED = 8, 9, 0xA, 0xB, 0xC
 ESTOP, CMD_RANGE_ERR, INVALID_FRAME, WATCHDOG, ENVELOPE = 0x8000, 0x0200, 0x0100, 0x0080, 0x0002
+
+# Kernel receive timestamps (Linux SO_TIMESTAMPNS, 35 in asm-generic/socket.h; Python does not
+# name it): when a datagram ARRIVED, free of this process's own scheduling delay.
+SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
+_TIMESPEC = struct.Struct("@ll")
 
 # Neutral in Moog's E11 convention: heave z down, 0 at the settled bottom, neutral 0.2286 m up.
 NEUTRAL_E11 = (0.0, 0.0, -0.2286, 0.0, 0.0, 0.0)
@@ -72,7 +78,16 @@ class FakeBase:
         self.state, self.faults = IDLE, 0
         self.feedback = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # settled
         self.commands: list[tuple[int, tuple]] = []
-        self.times: list[float] = []  # arrival time (perf_counter) of each command
+        self.times: list[float] = []  # when each command was read (perf_counter)
+        # When each command arrived (perf_counter), from the kernel's stamp where there is one.
+        self.arrivals: list[float] = []
+        self._stamped = False
+        if SO_TIMESTAMPNS is not None:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
         self.inject: tuple[int, int] | None = None  # (fault bits, state) to report from now on
         self._count = 0
         self._lock = threading.Lock()
@@ -83,14 +98,22 @@ class FakeBase:
     def _run(self) -> None:
         while not self._stop:
             try:
-                data, sender = self.sock.recvfrom(2048)
+                data, ancillary, _flags, sender = self.sock.recvmsg(2048, 64)
             except (TimeoutError, OSError):
                 continue
+            read = time.perf_counter()
+            arrived = read
+            for level, kind, payload in ancillary:
+                if self._stamped and level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    sec, nsec = _TIMESPEC.unpack(payload[: _TIMESPEC.size])
+                    # The stamp is wall-clock time: its age now, taken off the perf_counter now.
+                    arrived = read - max(0.0, time.time() - (sec + nsec * 1e-9))
             if len(data) != CMD.size:
                 continue
             word, *dofs, _spare = CMD.unpack(data)
             with self._lock:
-                self.times.append(time.perf_counter())
+                self.times.append(read)
+                self.arrivals.append(arrived)
                 self.commands.append((word, tuple(dofs)))
                 self._advance(word, tuple(dofs))
                 reply = REPLY.pack(self.faults, 0, self.state | 0x20, *self.feedback, 0)

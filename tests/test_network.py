@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import threading
 import time
 from types import SimpleNamespace
 
@@ -25,6 +26,7 @@ from moog_test_peer import (
     WATCHDOG,
     FakeBase,
     PeerHost,
+    wait_until,
 )
 
 from nvmp.dofs import PITCH, ROLL, SURGE
@@ -404,3 +406,56 @@ def test_persistent_errors_in_the_send_thread_end_in_a_plain_park(streaming, mon
     streaming.loop.until(lambda: streaming.fake.received()[-1][0] == PARK, 5, "a PARK")
     assert streaming.output.status()["errors"] >= 30 and "a bug" in streaming.output.host.last_event
     monkeypatch.undo()
+
+
+# ---- STOP never waits ------------------------------------------------------------------------------------
+def _stop_to_park_ms(trials: int, hog: bool) -> np.ndarray:
+    """ms from MoogOutput.stop() to the first PARK's arrival (kernel stamp) at a fake base, each
+    trial stopped at a random moment of the period while armed; optionally with a thread
+    hogging the GIL with pure Python work the whole time."""
+    fake = FakeBase(engage_packets=1, park_packets=1)
+    output = MoogOutput(P, *fake.address, token="t")
+    session = Session(P)
+    rng = np.random.default_rng(11)
+    done = threading.Event()
+
+    def hog_the_gil() -> None:
+        while not done.is_set():
+            sum(range(5000))
+
+    hogger = threading.Thread(target=hog_the_gil, daemon=True)
+    if hog:
+        hogger.start()
+    latencies = []
+    try:
+        for _ in range(trials):
+            assert output.arm(session, "t") is None
+            assert wait_until(lambda: output.host.phase in ("ramp", "streaming"), 5.0)
+            time.sleep(rng.random() / 60)
+            n = len(fake.received())
+            start = time.perf_counter()
+            output.stop()
+            assert wait_until(lambda n=n: PARK in [w for w, _ in fake.received()[n:]], 2.0)
+            with fake._lock:
+                arrived = next(a for (w, _), a in zip(fake.commands[n:], fake.arrivals[n:], strict=True) if w == PARK)
+            latencies.append(arrived - start)
+            assert wait_until(lambda: output.host.phase == "disarmed", 5.0)
+    finally:
+        done.set()
+        if hog:
+            hogger.join()
+        output.close()
+        fake.close()
+    return np.array(latencies) * 1000
+
+
+@pytest.mark.parametrize("hog", [False, True], ids=["quiet", "gil-hog"])
+def test_stop_sends_the_first_park_at_once_not_at_the_next_period(hog):
+    ms = _stop_to_park_ms(60, hog)
+    p50, p99 = np.percentile(ms, [50, 99])
+    what = "GIL hogged" if hog else "quiet"
+    print(f"stop -> first PARK arrival ({what}): p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {ms.max():.2f} ms")
+    # Measured here: p50 0.05-0.07 ms, p99 0.2-1.2 ms (before: p50 ~8-10 ms, p99 17 ms quiet and
+    # 33 ms with the GIL hogged: the PARK waited for the thread's next period). Bounds a loaded
+    # 2-core machine keeps, which still fail a stop that waits for the next period.
+    assert p50 < 3.0 and p99 < 10.0, (p50, p99)
