@@ -180,7 +180,9 @@ def analyze(
     (NaN becomes neutral). `dynamics_on` is the pose the leg forces and the rider's head are
     computed on: "scaled" (what NVMP displays: the heuristic's result if it runs, else the exact
     method's) or "input" (clamped, before scaling). A 45-minute ride (162,000 frames) takes
-    0.3-0.8 s with both methods, most of it the exact method and the dynamics.
+    0.3-0.8 s with both methods, most of it the exact method and the dynamics. Everything,
+    the envelope and the dynamics too, runs chunk by chunk (`chunk` only changes memory and
+    speed, never a figure beyond float rounding): memory is the ride plus one chunk's arrays.
     """
     methods = tuple(methods)
     if not methods or any(m not in METHODS for m in methods):
@@ -202,7 +204,12 @@ def analyze(
     n = ride.shape[0]
     heuristic, exact = "heuristic" in methods, "exact" in methods
     shown_method = "heuristic" if heuristic else "exact"
-    shown = np.empty((n, 6))  # the pose the dynamics run on
+    # Everything runs chunk by chunk, so memory is the ride plus one chunk's working set (the
+    # whole-ride arrays of rates, forces and head motion were 4.6 GB for a 99 MB ride); the
+    # accumulators reduce each chunk to the same figures as over the whole ride at once.
+    env = _EnvelopeSummary(platform, rate_hz)
+    dyn = _DynamicsSummary(platform, rate_hz)
+    shown_tail = np.empty((0, 6))  # the last (up to) two shown poses before this chunk
 
     lo_leg, hi_leg = leg_bounds(platform)
     violated = excess = clamped = cycles_max = cycles_sum = 0
@@ -210,13 +217,18 @@ def analyze(
     short = np.zeros(6, dtype=np.int64)
     long = np.zeros(6, dtype=np.int64)
     for start in range(0, n, chunk):
-        part = ride[start : start + chunk]
-        results = {m: scale(platform, part, m, mlimit=mlimit, cycle_budget=cycle_budget) for m in methods}
+        stop = min(start + chunk, n)
+        size = stop - start
+        part = ride[start:stop]
+        # Scaled two frames further: the dynamics' central differences at the chunk's last frames need them.
+        ahead = ride[start : min(stop + 2, n)]
+        results = {m: scale(platform, ahead, m, mlimit=mlimit, cycle_budget=cycle_budget) for m in methods}
+        results = {m: _head_of(r, size) for m, r in results.items()}
         first = results[methods[0]]
-        if dynamics_on == "scaled":
-            shown[start : start + chunk] = results[shown_method].dofs
-        else:
-            shown[start : start + chunk] = clamp_dofs(platform, part)
+        shown_ahead = results[shown_method].ahead_dofs if dynamics_on == "scaled" else clamp_dofs(platform, ahead)
+        dyn.add(np.concatenate([shown_tail, shown_ahead]), start - len(shown_tail), start, stop)
+        shown_tail = np.concatenate([shown_tail, shown_ahead[:size]])[-2:]
+        env.add(ride[max(0, start - 2) : stop], max(0, start - 2), start)
         idx = np.flatnonzero(first.violated)
         clamped += int(np.count_nonzero(first.clamped))
         violated += idx.size
@@ -247,8 +259,8 @@ def analyze(
 
     keep_h = (mean(kept_h) if violated else 1.0) if heuristic else None
     keep_e = (mean(kept_e) if violated else 1.0) if exact else None
-    env = _envelope(platform, ride, rate_hz)
-    dyn = _dynamics_summary(platform, shown, rate_hz)
+    env = env.result() if n else _envelope(platform, ride, rate_hz)
+    dyn = dyn.result() if n else _dynamics_summary(platform, ride, rate_hz)
     return RideAnalysis(
         title=title,
         frames=n,
@@ -274,6 +286,159 @@ def analyze(
         **env,
         **dyn,
     )
+
+
+@dataclass(frozen=True)
+class _Head:
+    """The first `size` frames of a ScalingResult of a longer part (the rest only feeds the dynamics)."""
+
+    violated: np.ndarray
+    clamped: np.ndarray
+    excess: np.ndarray
+    dml: np.ndarray
+    cycles: np.ndarray
+    factor: np.ndarray
+    ahead_dofs: np.ndarray  # all frames, the look-ahead too
+
+
+def _head_of(result: object, size: int) -> _Head:
+    return _Head(
+        result.violated[:size], result.clamped[:size], result.excess[:size], result.dml[:size],
+        result.cycles[:size], result.factor[:size], result.dofs,
+    )  # fmt: skip
+
+
+class _Extreme:
+    """The running np.argmax / np.argmin of a series fed in chunks: same value and (first) frame, NaN wins."""
+
+    def __init__(self, pick: Callable) -> None:
+        self.pick, self.better = pick, (np.greater if pick is np.argmax else np.less)
+        self.value: float | None = None
+        self.frame: int | None = None
+
+    def add(self, values: np.ndarray, offset: int) -> None:
+        if not values.size:
+            return
+        k = int(self.pick(values))
+        value = float(values[k])
+        if self.value is None or (not math.isnan(self.value) and (math.isnan(value) or self.better(value, self.value))):
+            self.value, self.frame = value, offset + k
+
+
+class _EnvelopeSummary:
+    """`_envelope` of a ride fed in consecutive windows (each with its two frames before, if any)."""
+
+    def __init__(self, platform: Platform, rate_hz: float) -> None:
+        self.platform, self.rate_hz = platform, rate_hz
+        self.count = {name: np.zeros(6, dtype=np.int64) for name in ("velocity", "acceleration")}
+        self.first: dict[str, list[int | None]] = {name: [None] * 6 for name in self.count}
+        self.peak: dict[str, list[float]] = {name: [0.0] * 6 for name in self.count}
+        self.peak_abs: dict[str, list[float]] = {name: [-1.0] * 6 for name in self.count}
+
+    def add(self, window: np.ndarray, window_start: int, start: int) -> None:
+        """Frames `start`.. of `window` (whose row 0 is frame `window_start`, at most 2 before `start`)."""
+        p = self.platform
+        velocity, acceleration = _rates(p, window, self.rate_hz)
+        for name, values, lo, hi, offset in (
+            ("velocity", velocity, p.velocity_min, p.velocity_max, 1),
+            ("acceleration", acceleration, p.acceleration_min, p.acceleration_max, 2),
+        ):
+            skip = max(0, start - window_start - offset)  # columns of frames before `start`
+            values = values[:, skip:]
+            if not values.shape[1]:
+                continue
+            frame0 = window_start + offset + skip
+            beyond = _beyond(values, lo, hi)
+            count = np.count_nonzero(beyond, axis=1)
+            first = np.argmax(beyond, axis=1)
+            self.count[name] += count
+            size = np.abs(values)
+            k = np.argmax(size, axis=1)
+            for i in range(6):
+                if count[i] and self.first[name][i] is None:
+                    self.first[name][i] = frame0 + int(first[i])
+                best = self.peak_abs[name][i]
+                # Strictly larger (or NaN, as np.argmax): the first peak wins.
+                if not math.isnan(best) and not size[i, k[i]] <= best:
+                    self.peak_abs[name][i], self.peak[name][i] = float(size[i, k[i]]), float(values[i, k[i]])
+
+    def result(self) -> dict:
+        out: dict = {}
+        for name in self.count:
+            out[f"{name}_exceed_frames"] = tuple(int(c) for c in self.count[name])
+            out[f"first_{name}_exceed"] = tuple(self.first[name])
+            out[f"peak_{name}"] = tuple(self.peak[name])
+        return out
+
+
+class _DynamicsSummary:
+    """`_dynamics_summary` of the shown poses fed in consecutive windows (with two frames either side)."""
+
+    def __init__(self, platform: Platform, rate_hz: float) -> None:
+        self.platform, self.rate_hz = platform, rate_hz
+        self.leg_over = np.zeros(6, dtype=np.int64)
+        self.over_frames = self.singular = 0
+        self.over_first: int | None = None
+        self.force_max = [_Extreme(np.argmax) for _ in range(6)]
+        self.force_min = [_Extreme(np.argmin) for _ in range(6)]
+        self.head_max, self.head_min, self.accel_max = _Extreme(np.argmax), _Extreme(np.argmin), _Extreme(np.argmax)
+        self.axis_min = np.full(3, np.inf)
+        self.axis_max = np.full(3, -np.inf)
+        self.limits = (0.0, 0.0)
+
+    def add(self, window: np.ndarray, window_start: int, start: int, stop: int) -> None:
+        """Frames start..stop-1 of `window` (row 0 is frame `window_start`; up to 2 more frames either side).
+
+        The central differences of a frame use only its neighbours, and the ride's first and last
+        frames are the window's whenever they are in it (a window then has at least 3 frames when
+        the ride has), so every frame's rates are exactly the whole ride's.
+        """
+        rates, accels = sampled_rates(window, self.rate_hz)
+        rows = slice(start - window_start, stop - window_start)
+        legs, head = solve_dynamics(self.platform, window[rows], rates[rows], accels[rows])
+        self.limits = (legs.force_min, legs.force_max)
+        over = legs.over_limit
+        any_over = over.any(axis=1)
+        self.leg_over += np.count_nonzero(over, axis=0)
+        self.over_frames += int(np.count_nonzero(any_over))
+        if self.over_first is None and any_over.any():
+            self.over_first = start + int(np.argmax(any_over))
+        self.singular += int(np.count_nonzero(legs.singular))
+        f = legs.forces
+        valid = ~np.isnan(f)
+        for i in range(6):
+            column, ok = f[:, i], valid[:, i]
+            if ok.any():
+                self.force_max[i].add(np.where(ok, column, -np.inf), start)
+                self.force_min[i].add(np.where(ok, column, np.inf), start)
+        g = head.specific_force_rider / STANDARD_GRAVITY
+        magnitude = np.sqrt((g * g).sum(axis=1))
+        self.head_max.add(magnitude, start)
+        self.head_min.add(magnitude, start)
+        self.accel_max.add(np.sqrt((head.acceleration**2).sum(axis=1)), start)
+        np.minimum(self.axis_min, g.min(axis=0), out=self.axis_min)
+        np.maximum(self.axis_max, g.max(axis=0), out=self.axis_max)
+
+    def result(self) -> dict:
+        out: dict = {
+            "force_limits": self.limits,
+            "leg_force_limit_frames": tuple(int(c) for c in self.leg_over),
+            "force_limit_frames": self.over_frames,
+            "force_limit_first_frame": self.over_first,
+            "singular_frames": self.singular,
+        }
+        for name, extremes in (("max", self.force_max), ("min", self.force_min)):
+            out[f"leg_force_{name}"] = tuple(e.value for e in extremes)
+            out[f"leg_force_{name}_frame"] = tuple(e.frame for e in extremes)
+        for value, frame, e in (
+            ("head_specific_force_max_g", "head_specific_force_max_frame", self.head_max),
+            ("head_specific_force_min_g", "head_specific_force_min_frame", self.head_min),
+            ("head_acceleration_max", "head_acceleration_max_frame", self.accel_max),
+        ):
+            out[value], out[frame] = e.value, e.frame
+        out["head_specific_force_axis_min_g"] = tuple(float(v) for v in self.axis_min)
+        out["head_specific_force_axis_max_g"] = tuple(float(v) for v in self.axis_max)
+        return out
 
 
 def ride_dynamics(platform: Platform, shown: np.ndarray, rate_hz: float) -> tuple:

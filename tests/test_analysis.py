@@ -591,3 +591,61 @@ def test_cli_progress_bar_only_on_a_terminal_for_long_rides(capsys, monkeypatch,
     args = parser().parse_args(["analyze", str(long)])
     assert args.func(args) == 0 and pipe.getvalue() == ""
     capsys.readouterr()
+
+
+# ---- chunked analysis: the same figures as the whole ride at once (issue 11, item 3) ------------
+def whole_ride_reference(ride: np.ndarray, rate: float, pose: np.ndarray) -> dict:
+    """The envelope and dynamics fields computed over the whole arrays at once (the pre-chunking path)."""
+    from nvmp.analysis import _dynamics_summary, _envelope
+
+    return {**_envelope(P, ride, rate), **_dynamics_summary(P, pose, rate)}
+
+
+def rough_ride(frames: int, seed: int) -> np.ndarray:
+    """Random walk beyond the legs' reach in places, with steps, a NaN and a singular-ish corner."""
+    rng = np.random.default_rng(seed)
+    ride = P.neutral + np.cumsum(rng.normal(0, 0.01, (frames, 6)), axis=0)
+    ride[frames // 3, ROLL] += 0.3  # a step: velocity and acceleration beyond the envelope
+    ride[frames // 2, HEAVE] = np.nan  # counts as neutral
+    return ride
+
+
+def assert_same(a: dict, b: dict, path: str = "") -> None:
+    assert a.keys() == b.keys(), path
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, dict):
+            assert_same(x, y, f"{path}.{key}")
+        elif isinstance(x, float) and isinstance(y, float):
+            assert x == pytest.approx(y, rel=1e-12, abs=1e-9), f"{path}.{key}: {x} != {y}"
+        elif isinstance(x, list) and x and all(isinstance(v, float) for v in x):
+            assert x == pytest.approx(y, rel=1e-12, abs=1e-9), f"{path}.{key}"
+        else:
+            assert x == y, f"{path}.{key}: {x!r} != {y!r}"
+
+
+@pytest.mark.parametrize("dynamics_on", ["scaled", "input"])
+@pytest.mark.parametrize(("frames", "chunk"), [(150, 1), (150, 2), (301, 3), (997, 64), (997, 997)])
+def test_chunked_analysis_equals_the_whole_ride(frames, chunk, dynamics_on):
+    ride = rough_ride(frames, seed=chunk)
+    parts = analyze(P, ride, 60.0, "r", chunk=chunk, dynamics_on=dynamics_on)
+    whole = analyze(P, ride, 60.0, "r", chunk=frames, dynamics_on=dynamics_on)
+    assert_same(parts.to_dict(), whole.to_dict())
+    # ... and the envelope and dynamics figures are those of whole-array numpy over the ride.
+    clean = np.clip(np.where(np.isnan(ride), P.neutral, ride), P.dof_min, P.dof_max)
+    pose = scale(P, ride, "heuristic").dofs if dynamics_on == "scaled" else clean
+    for key, value in whole_ride_reference(ride, 60.0, pose).items():
+        got = getattr(parts, key)
+        if isinstance(value, float) or (isinstance(value, tuple) and value and isinstance(value[0], float)):
+            assert got == pytest.approx(value, rel=1e-12, abs=1e-9), key
+        else:
+            assert got == value, key
+    assert whole.violated > 0 and whole.force_limit_frames > 0 and sum(whole.velocity_exceed_frames) > 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(frames=st.integers(1, 30), chunk=st.integers(1, 12), seed=st.integers(0, 2**16))
+def test_chunking_never_changes_a_figure(frames, chunk, seed):
+    rng = np.random.default_rng(seed)
+    ride = rough_ride(frames, seed) if frames > 2 else P.neutral + rng.normal(0, 0.1, (frames, 6))
+    assert_same(analyze(P, ride, 60.0, chunk=chunk).to_dict(), analyze(P, ride, 60.0, chunk=frames).to_dict())
