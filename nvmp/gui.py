@@ -10,6 +10,7 @@ core (measured with bench/bench_serve.py), so passive motion refreshes slowly.
 
 from __future__ import annotations
 
+import functools
 import html
 import math
 import threading
@@ -18,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import viser
-from viser import _messages
 
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.gui_events import user_only
+from nvmp.jobs import BusyError, JobPool
 from nvmp.joystick import JoystickService
 from nvmp.joystick_panel import JoystickPanel
 from nvmp.network_panel import NetworkPanel
@@ -32,6 +33,7 @@ from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import MACHINE_STATES, SCALING_METHODS, FrameReport, Session
 from nvmp.telemetry import GROUPS
+from nvmp.viser_adapter import forget_upload, guard_uploads
 
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
@@ -106,9 +108,11 @@ class TraineePanel:
         joystick: JoystickService | None = None,
         network: tuple[list, object] = ([], None),
         chart_budget: ChartBudget | None = None,
+        jobs: JobPool | None = None,
     ) -> None:
         self.client, self.session, self.scene, self._stats = client, session, scene, stats
         self.recordings = recordings
+        self.jobs = jobs or JobPool(inline=True)
         p = session.platform
         gui = client.gui
         self._last_panel = self._last_timing = 0.0
@@ -138,8 +142,8 @@ class TraineePanel:
                 self.sliders.append(slider)
             self.step_m = gui.add_number("step (m)", session.step_m, min=0.001, max=0.2, step=0.001)
             self.step_rad = gui.add_number("step (rad)", session.step_rad, min=0.001, max=0.3, step=0.001)
-            self.step_m.on_update(lambda e: setattr(session, "step_m", float(self.step_m.value)))
-            self.step_rad.on_update(lambda e: setattr(session, "step_rad", float(self.step_rad.value)))
+            self.step_m.on_update(lambda e: self._set_step("step_m", self.step_m, 0.001, 0.2))
+            self.step_rad.on_update(lambda e: self._set_step("step_rad", self.step_rad, 0.001, 0.3))
 
         self.joystick = JoystickPanel(gui, session, joystick, self._notify)
         self.network = NetworkPanel(gui, session, network[0], network[1], self._notify)
@@ -152,9 +156,7 @@ class TraineePanel:
             self.loop = gui.add_checkbox("Loop", False)
             self.loop.on_update(lambda e: self._from_user(e, lambda: session.ride("loop", self.loop.value)))
             self.ride_speed = gui.add_slider("Speed (x)", 0.25, 4.0, 0.25, 1.0)
-            self.ride_speed.on_update(
-                lambda e: self._from_user(e, lambda: session.ride("speed", self.ride_speed.value))
-            )
+            self.ride_speed.on_update(lambda e: self._from_user(e, lambda: self._ride_number("speed", self.ride_speed)))
             self.seek = gui.add_slider("Time (s)", 0.0, 1.0, 0.1, 0.0)
             self.seek.on_update(lambda e: self._seek(e))
             self.ride_clock = gui.add_html("")
@@ -167,7 +169,7 @@ class TraineePanel:
             self.download_bin.on_click(lambda e: self._from_user(e, lambda: self._download("binary")))
             self._recorded = None
         self._ride_shown = None
-        self._guard_uploads()
+        self._unguard = guard_uploads(client, UPLOAD_LIMIT, self._upload_refused)
 
         with gui.add_folder("Scaling and warnings"):
             self.scaling = gui.add_checkbox("DOF scaling", session.scaling)
@@ -191,7 +193,7 @@ class TraineePanel:
             self.pistons = gui.add_html("")
             self.timing = gui.add_html("")
         self.info.float(x=12, y=12, width=330)
-        self.plots = PlotPanel(client, session, self._notify, chart_budget)
+        self.plots = PlotPanel(client, session, self._notify, chart_budget, self.jobs)
 
         for key, dof in HOTKEYS:
             gui.add_command(f"{DOF_NAMES[dof]} +", hotkey=key).on_trigger(lambda e, dof=dof: self._press(dof, +1))
@@ -209,9 +211,33 @@ class TraineePanel:
         self._from_user(event, action)
         self._sync_inputs()
 
-    def _dof_callback(self, dof: int, source: viser.GuiInputHandle) -> Callable:
+    def _number(self, handle: viser.GuiInputHandle, lo: float, hi: float) -> float | None:
+        """A number box's value, or None with a notice in this tab: every value a tab sends is
+        checked where it enters (a raw websocket can send NaN, inf or a string to any control)."""
+        try:
+            value = float(handle.value)
+        except (TypeError, ValueError):
+            value = math.nan
+        if math.isfinite(value) and lo <= value <= hi:
+            return value
+        self._notify("Value refused", f"{handle.label}: {handle.value!r} is not a number from {lo:g} to {hi:g}")
+        return None
+
+    def _set_step(self, name: str, handle: viser.GuiNumberHandle, lo: float, hi: float) -> None:
+        value = self._number(handle, lo, hi)
+        if value is not None:
+            setattr(self.session, name, value)
+
+    def _ride_number(self, action: str, handle: viser.GuiSliderHandle) -> None:
+        value = self._number(handle, handle.min, handle.max)
+        if value is not None:
+            self.session.ride(action, value)
+
+    def _dof_callback(self, dof: int, source: viser.GuiSliderHandle) -> Callable:
         def action() -> None:
-            self.session.set_dof(dof, float(source.value))
+            value = self._number(source, source.min, source.max)
+            if value is not None:
+                self.session.set_dof(dof, value)
             self._sync_inputs()
 
         return lambda event: self._from_user(event, action)
@@ -247,24 +273,8 @@ class TraineePanel:
         camera.up_direction = CAMERA_HOME["up_direction"]
 
     # ---- ride files and recordings -------------------------------------------------------------
-    def _guard_uploads(self) -> None:
-        """Refuse an oversized upload when it STARTS: viser would otherwise assemble it in memory.
-
-        Runs after viser's own start-of-transfer handler and forgets the transfer, so its parts
-        are dropped as they arrive and the callback never fires.
-        """
-        gui = self.client.gui
-
-        def check(client_id: int, message: _messages.FileTransferStartUpload) -> None:
-            if message.size_bytes > UPLOAD_LIMIT:
-                gui._current_file_upload_states.pop(message.transfer_uuid, None)
-                self._notify(
-                    "Ride rejected",
-                    f"{message.filename}: {message.size_bytes / 2**20:.1f} MB is over the {UPLOAD_LIMIT >> 20} MB "
-                    "limit for uploads (a 45-minute ride is about 2 MB binary, 15 MB CSV).",
-                )
-
-        self.client._websock_connection.register_handler(_messages.FileTransferStartUpload, check)
+    def _upload_refused(self, filename: str, reason: str) -> None:
+        self._notify("Ride rejected", f"{filename}: {reason} (a 45-minute ride is about 2 MB binary, 15 MB CSV).")
 
     def _notify(self, title: str, body: str, error: bool = True) -> None:
         self.client.add_notification(
@@ -272,20 +282,35 @@ class TraineePanel:
         )
 
     def _upload(self, event: viser.GuiEvent) -> None:
+        """Decode an uploaded ride in a worker process (nvmp/jobs.py), then load it."""
         upload = self.upload.value
-        try:
-            if len(upload.content) > UPLOAD_LIMIT:
-                raise RideError(f"{upload.name}: {len(upload.content) / 2**20:.1f} MB is over the upload limit")
-            ride = decode_upload(upload.name, upload.content, self.session.platform, max_bytes=UPLOAD_LIMIT)
-            playback = Playback(ride.dofs, rate_hz=ride.rate_hz, title=ride.title or Path(upload.name).stem)
-        except (RideError, ValueError) as exc:
-            self._notify("Ride rejected", str(exc))
+        forget_upload(self.upload)  # viser would keep the bytes until the next upload
+        if upload is None:
             return
-        self.session.load_ride(playback)
-        self._notify("Ride loaded", f"{playback.title}: {playback.frames} frames, {playback.duration_s:.1f} s", False)
+        name, platform = upload.name, self.session.platform
+
+        def done(ride: object, error: Exception | None) -> None:
+            if error is not None:
+                reason = str(error) if isinstance(error, RideError | ValueError) else f"{type(error).__name__}: {error}"
+                self._notify("Ride rejected", reason)
+                return
+            try:
+                playback = Playback(ride.dofs, rate_hz=ride.rate_hz, title=ride.title or Path(name).stem)
+            except ValueError as exc:
+                self._notify("Ride rejected", f"{name}: {exc}")
+                return
+            self.session.load_ride(playback)
+            loaded = f"{playback.title}: {playback.frames} frames, {playback.duration_s:.1f} s"
+            self._notify("Ride loaded", loaded, False)
+
+        try:
+            decode = functools.partial(decode_upload, max_bytes=UPLOAD_LIMIT)  # picklable: runs in a worker
+            self.jobs.submit(self.session.id, decode, name, upload.content, platform, done=done)
+        except BusyError as exc:
+            self._notify("Ride not loaded", f"{name}: {exc}")
 
     def _seek(self, event: viser.GuiEvent) -> None:
-        self._from_user(event, lambda: self.session.ride("seek", float(self.seek.value)))
+        self._from_user(event, lambda: self._ride_number("seek", self.seek))
 
     def toggle_recording(self) -> None:
         with self._record_lock:
@@ -330,6 +355,12 @@ class TraineePanel:
         with self.client.gui.add_modal("NVMP help") as modal:
             self.client.gui.add_markdown(help_markdown(self.session.step_m, self.session.step_rad))
             self.client.gui.add_button("Close").on_click(lambda e: modal.close())
+
+    def close(self) -> None:
+        """The tab closed: drop the upload guard and whatever upload viser still keeps."""
+        self._unguard()
+        forget_upload(self.upload)
+        self.plots.close()
 
     # ---- info panels ---------------------------------------------------------------------
     def refresh(self, report: FrameReport, now: float, force: bool = False) -> None:

@@ -26,6 +26,9 @@ _SDL_ENV = {
     "SDL_JOYSTICK_ALLOW_BACKGROUND_EVENTS": "1",  # without a focused window SDL would drop joystick input
     "PYGAME_HIDE_SUPPORT_PROMPT": "1",  # no banner on stdout at import
 }
+# Never setdefault: SDL's own SIGINT/SIGTERM handlers turn the signal into an SDL_QUIT event
+# nobody reads, so `kill` and `timeout` could not stop the server (nor park a real base first).
+_SDL_FORCED = {"SDL_NO_SIGNAL_HANDLERS": "1"}
 
 
 class JoystickUnavailable(RuntimeError):  # noqa: N818 - the name the joystick service catches
@@ -38,6 +41,7 @@ class PygameBackend:
     def __init__(self) -> None:
         for key, value in _SDL_ENV.items():
             os.environ.setdefault(key, value)
+        os.environ.update(_SDL_FORCED)
         try:
             # Imported here, not at module level, so importing nvmp never loads or starts SDL.
             import pygame

@@ -15,10 +15,12 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from nvmp.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, render_png
+from nvmp.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, render_png, window_csv
 from nvmp.gui_events import user_only
+from nvmp.jobs import BusyError, JobPool
 from nvmp.session import Session
-from nvmp.telemetry import WIDTH, column_names, decimate
+from nvmp.telemetry import WIDTH, decimate
+from nvmp.viser_adapter import send_uplot_data
 
 CHART_HZ = 10.0
 LARGE_HZ = 5.0
@@ -71,8 +73,11 @@ class PlotPanel:
         session: Session,
         notify: Callable[[str, str, bool], None],
         budget: ChartBudget | None = None,
+        jobs: JobPool | None = None,
     ) -> None:
         self.client, self.session, self._notify = client, session, notify
+        self.jobs = jobs or JobPool(inline=True)
+        self._told_busy = False  # one "still working" notice per busy spell, not one per click
         self.budget = budget or ChartBudget(per_tick=1_000_000)  # a panel alone is not rationed
         gui = client.gui
         self.specs = chart_specs(session.platform)
@@ -198,11 +203,10 @@ class PlotPanel:
 
     @staticmethod
     def _send(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:
-        """`handle.data = data` without viser's generic setter: it casts and compares every
-        element of every array (measured: ~1/3 of the charts' cost at 30 tabs). The message is the
-        one the setter would queue (viser is pinned exactly)."""
-        handle._impl.props.data = data
-        handle._queue_update("data", data)
+        send_uplot_data(handle, data)
+
+    def close(self) -> None:
+        self._frozen = None  # a paused snapshot of up to 60 s of telemetry
 
     # ---- exports -----------------------------------------------------------------------------
     def _file_stem(self) -> str:
@@ -211,20 +215,28 @@ class PlotPanel:
         return f"nvmp-tab{self.session.id}-{span}"  # digits, dots and dashes only: a safe file name
 
     def _export(self, kind: str) -> None:
+        """Export the window as CSV or the chart as PNG: built in a worker process (nvmp/jobs.py),
+        sent to this tab when done; one export at a time per tab."""
         t, rows = self.current_window()
         if len(t) < 2:
             self._notify("Nothing to export", "the charts have no data yet", True)
             return
-        try:
-            if kind == "CSV":
-                header = ",".join(["time (s)", *column_names(self.session.platform)])
-                body = np.column_stack([t, rows.astype(np.float64)])
-                lines = [header] + [",".join(f"{v:.9g}" for v in row) for row in body]
-                data = ("\n".join(lines) + "\n").encode()
-                self.client.send_file_download(f"{self._file_stem()}.csv", data, save_immediately=True)
+        if kind == "CSV":
+            name, job = f"{self._file_stem()}.csv", (window_csv, self.session.platform, t, rows)
+        else:
+            spec = self.specs[self.selected]
+            name, job = f"{self._file_stem()}-{spec.key}.png", (render_png, spec, t, rows)
+
+        def done(data: bytes | None, error: Exception | None) -> None:
+            self._told_busy = False
+            if error is not None:  # an export must never take the panel down
+                self._notify("Export failed", f"{type(error).__name__}: {error}", True)
             else:
-                spec = self.specs[self.selected]
-                png = render_png(spec, t, rows)
-                self.client.send_file_download(f"{self._file_stem()}-{spec.key}.png", png, save_immediately=True)
-        except Exception as exc:  # an export must never take the panel down
-            self._notify("Export failed", f"{type(exc).__name__}: {exc}", True)
+                self.client.send_file_download(name, data, save_immediately=True)
+
+        try:
+            self.jobs.submit(self.session.id, *job, done=done)
+        except BusyError as exc:
+            if not self._told_busy:
+                self._told_busy = True
+                self._notify("Export", str(exc), True)

@@ -25,12 +25,11 @@ import functools
 
 import numpy as np
 import viser
-from viser import _messages
-from viser._scene_api import _encode_image_binary
 
 from nvmp.meshes import floor_height, leg_dimensions, unit_cylinder
 from nvmp.platform import Platform
 from nvmp.scene_pose import leg_scales
+from nvmp.viser_adapter import queue_background, queue_node_update, solid_png
 
 BACKGROUND_BLUE = (38, 74, 128)  # the paper's default blue
 BACKGROUND_DANGER = (170, 24, 24)  # the paper's "danger" red
@@ -46,7 +45,7 @@ def _solid_png(rgb: tuple[int, int, int]) -> bytes:
     """A tiny solid image as PNG, encoded once per colour: the demo ride flips the danger
     background of every tab now and then, and encoding it each time was ~2 % of the server's
     samples at 30 tabs."""
-    return _encode_image_binary(np.full((4, 4, 3), rgb, dtype=np.uint8), "png")[1]
+    return solid_png(rgb)
 
 
 def hex_to_rgb(color: str) -> tuple[int, int, int]:
@@ -120,23 +119,20 @@ class PlatformScene:
         self._cabin = visible
 
     def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
-        self._scene._queue_scene_message(
-            _messages.SceneNodeUpdateMessage(
-                name,
-                {
-                    "batched_positions": position.astype(np.float32).reshape(1, 3),
-                    "batched_wxyzs": wxyz.astype(np.float32).reshape(1, 4),
-                },
-            )
+        queue_node_update(
+            self._scene,
+            name,
+            {
+                "batched_positions": position.astype(np.float32).reshape(1, 3),
+                "batched_wxyzs": wxyz.astype(np.float32).reshape(1, 4),
+            },
         )
 
     def set_background(self, danger: bool) -> None:
         if danger != self._danger:
             self._danger = danger
             # The message set_background_image(image, format="png") would queue, minus the encoding.
-            png = _solid_png(BACKGROUND_DANGER if danger else BACKGROUND_BLUE)
-            message = _messages.BackgroundImageMessage(format="png", rgb_data=png, depth_data=None)
-            self._scene._websock_interface.queue_message(message)
+            queue_background(self._scene, _solid_png(BACKGROUND_DANGER if danger else BACKGROUND_BLUE))
 
     def update(
         self,
@@ -149,18 +145,13 @@ class PlatformScene:
         moved: bool,
     ) -> None:
         """Queue this frame's messages (the caller wraps all clients' updates in client.atomic())."""
-        queue = self._scene._queue_scene_message
         if moved:
             self._frame_pose = (frame_position, frame_wxyz)
             self._queue_frame(self._frames[self._cabin].name, frame_position, frame_wxyz)
-            queue(
-                _messages.SceneNodeUpdateMessage(
-                    "/legs",
-                    {
-                        "batched_positions": leg_positions.astype(np.float32),
-                        "batched_wxyzs": leg_wxyzs.astype(np.float32),
-                    },
-                )
+            queue_node_update(
+                self._scene,
+                "/legs",
+                {"batched_positions": leg_positions.astype(np.float32), "batched_wxyzs": leg_wxyzs.astype(np.float32)},
             )
         state = red_legs.tobytes() if red_legs is not None else None
         if state != self._legs_color_state:
@@ -169,5 +160,5 @@ class PlatformScene:
             if red_legs is not None:
                 colors[:6][red_legs] = LEG_RED
                 colors[6:][red_legs] = LEG_RED
-            queue(_messages.SceneNodeUpdateMessage("/legs", {"batched_colors": colors}))
+            queue_node_update(self._scene, "/legs", {"batched_colors": colors})
         self.set_background(danger)

@@ -13,8 +13,10 @@ import collections
 import gc
 import json
 import os
+import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -25,6 +27,7 @@ import numpy as np
 import viser
 
 from nvmp.gui import CAMERA_HOME, TraineePanel
+from nvmp.jobs import JobPool
 from nvmp.joystick import JoystickService, pygame_backend
 from nvmp.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.meshes import load_or_build, slug
@@ -36,12 +39,19 @@ from nvmp.plot_panel import ChartBudget
 from nvmp.ride import Ride
 from nvmp.scene import PlatformScene
 from nvmp.session import Session, Simulation
+from nvmp.viser_adapter import FrameSender, connection_done, give_back_memory, install_inbound_limits, message_buffer
 
 RATE_HZ = 60.0
 STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
 MESH_ROOT = Path(__file__).resolve().parent.parent / "meshes"
 RIDES_ROOT = Path(__file__).resolve().parent.parent / "rides"
 DEMO_RIDE = RIDES_ROOT / "daytona.ride"  # the ride every tab is offered (a race car is fun to watch)
+# The signals that end a server. Each takes the Ctrl+C path (park, complete recordings, exit):
+# by default SIGTERM and SIGHUP would kill the process with a real base still streaming.
+SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# How long shutting down waits for an engaged motion base to park: the PARK goes out at once; the
+# base then settles by itself. Short enough that a service manager's stop never has to kill us.
+EXIT_PARK_WAIT_S = 6.0
 
 
 class ServeError(Exception):
@@ -84,45 +94,6 @@ class View:
     scene: PlatformScene
     panel: TraineePanel
     buffer: object  # the client's outgoing viser message buffer (see FrameSender)
-
-
-class FrameSender:
-    """Queue every client's frame, then wake viser's event loop ONCE for all of them.
-
-    client.atomic() + client.flush() per client cost two cross-thread wake-ups (a socket write
-    each) per client per tick: 60 per tick at 30 tabs, the largest single cost of the loop. Here
-    each client's buffer is held atomic while its messages are queued (so viser's sender cannot
-    split a frame), released without a wake-up, and one call_soon_threadsafe then sets every
-    buffer's message and flush events. This reaches into viser's AsyncMessageBuffer (atomic
-    counter, events), which is why viser is pinned exactly; the browser tests and the load
-    benchmark check that frames still arrive.
-    """
-
-    def __init__(self) -> None:
-        self._pending: list = []
-
-    def begin(self, buffer: object) -> None:
-        buffer.atomic_start()
-
-    def end(self, buffer: object) -> None:
-        with buffer.buffer_lock:
-            buffer.atomic_counter -= 1
-        self._pending.append(buffer)
-
-    def send(self) -> None:
-        if not self._pending:
-            return
-        pending, self._pending = self._pending, []
-        try:
-            pending[0].event_loop.call_soon_threadsafe(_release, pending)
-        except RuntimeError:  # viser's loop already closed (shutting down)
-            pass
-
-
-def _release(buffers: list) -> None:
-    for buffer in buffers:
-        buffer.message_event.set()
-        buffer.flush_event.set()
 
 
 class TickStats:
@@ -203,6 +174,8 @@ class App:
         self._stop = threading.Event()
         self._sender = FrameSender()
         self._started = time.perf_counter()
+        self.jobs = JobPool()  # PNG/CSV exports and ride decoding, off this process's GIL
+        install_inbound_limits()  # one tab's message flood slows that tab alone
         self.server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
         if self.server.get_port() != port:
             self.server.stop()
@@ -275,10 +248,10 @@ class App:
         scene = PlatformScene(client, self.platform, self.parts)
         panel = TraineePanel(
             client, session, scene, lambda: self._summary, self.recordings, self.joystick,
-            (self.network.sources, self.output), self.chart_budget,
+            (self.network.sources, self.output), self.chart_budget, self.jobs,
         )  # fmt: skip
         panel.set_chart_view(self.charts)
-        buffer = client._websock_connection.get_message_buffer()
+        buffer = message_buffer(client)
         with self._views_lock:
             self._views[session.id] = View(client, session, scene, panel, buffer)
             self._session_of_client[client.client_id] = session.id
@@ -300,6 +273,13 @@ class App:
             # A tab closed while recording: the file is completed and kept, not lost.
             path = view.session.stop_recording().path
             print(f"nvmp: a tab closed while recording; its recording is in {path}", file=sys.stderr)
+        if view is not None:
+            # Free the tab's data now, not when the cyclic collector next visits its GUI's
+            # closures (a closed tab's 32 MB ride used to stay until then), and hand the freed
+            # heap back to the system.
+            view.panel.close()
+            view.session.close()
+            threading.Thread(target=give_back_memory, name="nvmp-trim", daemon=True).start()
 
     @property
     def views(self) -> list[View]:
@@ -374,7 +354,7 @@ class App:
         for i in [*range(first, n), *range(first)]:
             session, report = result.sessions[i], result.reports[i]
             view = views.get(session.id)
-            if view is None or view.buffer.done:
+            if view is None or connection_done(view.buffer):
                 # done: the tab closed and viser has not yet called our disconnect; anything
                 # queued now would never be delivered (and viser warns about it).
                 continue
@@ -402,39 +382,69 @@ class App:
     def _write_stats(self) -> None:
         if self.stats_file is None:
             return
-        tmp = self.stats_file.with_suffix(self.stats_file.suffix + ".tmp")
         s = self._summary
-        tmp.write_text(
-            json.dumps(
-                {
-                    "ticks": s.get("ticks", 0),
-                    "sessions": s.get("sessions", 0),
-                    "rate_hz": s.get("rate_hz", 0.0),
-                    "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
-                    "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
-                    "uptime_s": time.perf_counter() - self._started,
-                    "pid": os.getpid(),
-                }
-            )
+        data = json.dumps(
+            {
+                "ticks": s.get("ticks", 0),
+                "sessions": s.get("sessions", 0),
+                "rate_hz": s.get("rate_hz", 0.0),
+                "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
+                "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
+                "uptime_s": time.perf_counter() - self._started,
+                "pid": os.getpid(),
+                "faults": self.simulation.faults,
+            }
         )
-        tmp.replace(self.stats_file)
+        write_atomically(self.stats_file, data)
 
-    def stop(self) -> None:
+    def stop(self, park_timeout: float = EXIT_PARK_WAIT_S) -> None:
+        """Shut down: recordings completed first, then an engaged motion base parked (waiting at
+        most `park_timeout` s), then the workers, the joystick thread and the web server."""
         self._stop.set()
         self._thread.join(timeout=2)
         for view in self.views:  # nothing a trainee recorded is lost on shutdown: first of all
             if view.session.recorder is not None:
                 view.session.stop_recording()
         try:
+            self.network.close(park_timeout)  # parks an engaged motion base first (a second Ctrl+C cuts it short)
             if self.joystick is not None:
                 self.joystick.stop()
-            self.network.close()  # parks an engaged motion base first (a second Ctrl+C cuts it short)
+            self.jobs.close()
         finally:
             self.server.stop()
 
 
+def write_atomically(path: Path, text: str) -> None:
+    """Replace `path` with `text` whole: a reader never sees half a file. The temporary file is
+    created exclusively with a random name beside it, so a symlink planted at a predictable name
+    cannot redirect the write to another file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+class Shutdown(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error
+    """A signal asked the server to end (BaseException, so no `except Exception` swallows it)."""
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    raise Shutdown(signal.Signals(signum).name)
+
+
 def serve(platform: Platform, host: str, port: int, **options: object) -> int:
     """Run until Ctrl+C; prints where to point a browser."""
+    # Before anything starts a thread or SDL: SDL installs its own SIGTERM handler where it finds
+    # the default one, and only the main thread receives Python's signal handlers.
+    for signum in SHUTDOWN_SIGNALS:
+        signal.signal(signum, _on_signal)
     app = App(platform, host, port, **options)
     ride, recordings = app.ride, app.recordings
     print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
@@ -460,10 +470,10 @@ def serve(platform: Platform, host: str, port: int, **options: object) -> int:
     try:
         while True:
             time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, Shutdown) as exc:
+        print(f"nvmp: {exc or 'SIGINT'}: shutting down", file=sys.stderr, flush=True)
     finally:
         if app.output is not None and app.output.moving:
-            print("nvmp: parking the motion base before exit (Ctrl+C again to leave it now)", flush=True)
+            print("nvmp: parking the motion base before exit (a second signal leaves it now)", flush=True)
         app.stop()
     return 0

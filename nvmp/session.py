@@ -431,6 +431,17 @@ class Session:
             recorder.stop()
         return recorder
 
+    def close(self) -> None:
+        """The tab closed: let go of what it holds at once (its ride, its 60 s chart history) rather
+        than when the cyclic garbage collector next reaches the GUI closures that refer to it."""
+        with self.lock:
+            self.playback = None
+            if self._machine_state == "ride file":
+                self._machine_state = "keyboard"
+            self.history = History(seconds=1.0)  # a tick under way may still append a row
+            self.network = self.network_target = None
+            self.joystick = self.joystick_state = self.joystick_device = None
+
     def current_target(self) -> np.ndarray:
         """The pose the platform is heading for now: park/rise phases first, then the machine state."""
         if self.mode in ("rising", "to_park"):

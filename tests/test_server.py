@@ -1,24 +1,17 @@
 """The server shell without a browser: startup checks, the loop's statistics, the CLI entry."""
 
-import contextlib
 import json
 import socket
-import threading
 import time
 from collections import Counter
 
 import pytest
+from conftest import RawTab, free_port
 
 from nvmp import Platform
 from nvmp.cli import main
 from nvmp.plot_panel import PlotPanel
 from nvmp.server import App, ServeError, TickStats, check_port_free, lan_addresses
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_busy_port_is_reported_not_silently_moved():
@@ -74,32 +67,6 @@ def test_a_busy_udp_port_for_the_moog_base_is_an_error_and_frees_the_web_port():
         with pytest.raises(ServeError, match="cannot open a network port"):
             App(Platform.default(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
     check_port_free("127.0.0.1", web)  # the web server was stopped again
-
-
-class RawTab:
-    """A tab without a browser: a websocket client that says what a browser says first (its
-    camera) and then reads and drops everything, the way bench/bench_serve.py's clients do."""
-
-    def __init__(self, port: int) -> None:
-        import msgspec
-        from websockets.sync.client import connect
-
-        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["viser-v1.1.1"], max_size=None, compression=None)
-        camera = {"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (3.0, 3.0, 2.0)}
-        camera |= {"fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 800, "image_width": 1280}
-        camera |= {"look_at": (0.0, 0.0, 0.5), "up_direction": (0.0, 0.0, 1.0)}
-        self.ws.send(msgspec.msgpack.encode(camera))
-        self.thread = threading.Thread(target=self._drain, daemon=True)
-        self.thread.start()
-
-    def _drain(self) -> None:
-        with contextlib.suppress(Exception):
-            while True:
-                self.ws.recv()
-
-    def close(self) -> None:
-        self.ws.close()
-        self.thread.join(timeout=5)
 
 
 def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
