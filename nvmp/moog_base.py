@@ -22,6 +22,13 @@ Decisions (the real base's exact behaviour is not public; [A] = NVMP's assumptio
   its last valid commanded pose and stays in its state [A; the issue's "holds and reports"].
 - Watchdog 0.1 s by default: six frames at 60 Hz, so a few late or lost frames pass but a host
   that stopped is caught within about 0.1 s of motion on stale data [A]. Only valid packets feed it.
+  It is judged by when datagrams ARRIVED, not by when they were handled: `receive`'s `now` is the
+  arrival (a shell passes the kernel's stamp), and `update`'s `heard` says up to when every
+  datagram has been handed over. A shell whose listener lags (its process stalled) passes an
+  earlier `heard`, so a host that sent on time is not faulted for NVMP's stall: the late
+  datagrams, handled later with their arrival times, show the host was on time. The fault
+  fires when heard (or a datagram's arrival) is more than watchdog_s past the last valid
+  arrival.
 - STANDBY is reported while engaging [A]. ENGAGED needs both engage_delay (11 s on hardware,
   short in tests) and the platform risen to neutral, so the host's stream never starts below the
   heave range.
@@ -81,7 +88,8 @@ class VirtualMoogBase:
         self._velocity = np.zeros(6)
         self._t_start: float | None = None  # first `now` seen: power-up starts
         self._t_engage = 0.0
-        self._t_valid = 0.0  # last valid packet (watchdog)
+        self._t_valid = 0.0  # arrival of the last valid packet (watchdog)
+        self._heard = -np.inf  # every datagram that arrived before this has been received (watchdog)
         self._t_update: float | None = None
         self._now = -np.inf
         self._reply: tuple[tuple, bytes] | None = None  # (faults, io, state) and the encoded reply
@@ -133,8 +141,11 @@ class VirtualMoogBase:
 
     # ---- host datagrams -----------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> bytes | None:
-        """Handle one datagram; the reply to send back, or None for a datagram of the wrong size."""
-        self._tick(now)
+        """Handle one datagram that arrived at `now`; the reply to send back, or None for a
+        datagram of the wrong size. Datagrams come in arrival order; an arrival earlier than a
+        previous `update`'s time (a lagging listener) is fine: the watchdog uses the arrival."""
+        arrived = float(now)
+        self._tick(arrived, arrived)
         self.counters["packets"] += 1
         try:
             cmd = mi.decode_command(data)
@@ -146,7 +157,7 @@ class VirtualMoogBase:
             self._faults |= mi.INVALID_FRAME
             return self.reply()
         self.counters["valid"] += 1
-        self._t_valid = self._now
+        self._t_valid = max(self._t_valid, arrived)
         self._handle(cmd)
         return self.reply()
 
@@ -211,15 +222,17 @@ class VirtualMoogBase:
             self.phase = "settling"
 
     # ---- time ---------------------------------------------------------------------------------
-    def _tick(self, now: float) -> None:
-        """Timers: power-up, watchdog, end of engage, end of park. Time never runs backwards."""
+    def _tick(self, now: float, heard: float | None = None) -> None:
+        """Timers: power-up, watchdog (at `heard`, default now), end of engage, end of park.
+        Time never runs backwards."""
         self._now = now = max(float(now), self._now)
+        self._heard = max(float(now if heard is None else min(heard, now)), self._heard)
         if self._t_start is None:
             self._t_start = now
         state = self._state
         if state == mi.POWER_UP and now - self._t_start >= self.power_up_delay:
             self._state = mi.IDLE
-        elif state in (mi.STANDBY, mi.ENGAGED) and now - self._t_valid > self.watchdog_s:
+        elif state in (mi.STANDBY, mi.ENGAGED) and self._heard - self._t_valid > self.watchdog_s:
             self._faults |= mi.WATCHDOG
             self._state = mi.FAULT2
             self.counters["watchdog"] += 1
@@ -235,14 +248,16 @@ class VirtualMoogBase:
             return
         self.phase = {"rising": "normal", "to_park": "settling", "settling": "parked"}[self.phase]
 
-    def update(self, now: float, actual: np.ndarray | None = None) -> np.ndarray:
+    def update(self, now: float, actual: np.ndarray | None = None, heard: float | None = None) -> np.ndarray:
         """Advance to `now`; return the target pose (NVMP) the simulated platform should head for.
 
         `actual` is the simulated platform's pose (NVMP) for the feedback and the park/rise phases.
         Without it the base moves its own model of the platform at the velocity and acceleration
         limits (nvmp.motion.limit_step), so it also works stand-alone. Pass it always or never.
+        `heard`: every datagram that arrived before this time has been passed to `receive`
+        (default `now`: a caller that delivers as datagrams come); the watchdog is judged there.
         """
-        self._tick(now)
+        self._tick(now, heard)
         if actual is not None:
             actual = np.asarray(actual, dtype=np.float64)
             if actual.shape == (6,) and np.all(np.isfinite(actual)):
@@ -258,5 +273,5 @@ class VirtualMoogBase:
                 self._advance_phase()
         self._t_update = self._now
         self._reply = None  # the pose may have moved
-        self._tick(self._now)
+        self._tick(self._now, self._heard)
         return self.target

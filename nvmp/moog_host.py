@@ -33,13 +33,21 @@ previous command: never a jump), rounded to float32 as the base will read it, an
 it is legal AND the platform could still stop from it, braking at the acceleration limits, through
 legal poses. Otherwise the gate brakes along the stopping path checked on the previous frame,
 which by induction is legal; so a target whose path leaves the legs stops at the boundary instead
-of crossing it. No two commands go out within one period. A late command moves as far as the
-limits allow over the real time since the previous one (up to two periods; a longer stall is not
-caught up) and keeps the velocity the base saw over that gap, so on a jittery clock the limits
-hold per second of the base's time rather than only per command; braking near a boundary does
-the same when that stays legal, and otherwise follows the verified per-period path (then a late
-command brakes harder in real time). The time a command takes to leave after its step is not
-known in advance, so the guarantee per real second is approximate to that delay.
+of crossing it. No two commands go out within one period.
+
+Real send times: each step is reckoned over the real gap since the previous command (the caller's
+`elapsed`, from when that command really left), so the base's view holds whatever the jitter: the
+velocity it sees (pose change / real gap) stays within the velocity limits, and the acceleration
+it sees (velocity change between consecutive commands / the time between the middles of their
+two gaps, and also / the later gap) within the acceleration limits. The velocity change per step
+is therefore limited by the acceleration limits times min(gap, mean of this gap and the one
+before): after a short gap a long one may not change the velocity by its own length's worth.
+A gap longer than MAX_GAP (four periods: the host's thread stalled) is not caught up: the step
+moves as over MAX_GAP, so the base sees a slow-down over that gap. Braking near a boundary uses
+the real gap too when that stays legal, and otherwise follows the verified per-period path (then
+a late command brakes harder in real time: legality first). The caller's `now` should be when the
+command will leave (nvmp.network.MoogOutput adds its measured step-to-send delay); the error of
+that guess is the remaining error of the guarantee in real time.
 """
 
 from __future__ import annotations
@@ -61,6 +69,7 @@ REPLY_TIMEOUT = 1.0  # s without a reply while engaging or engaged: park
 ENGAGE_TIMEOUT = 20.0  # s [S: MCIS]
 RAMP_TIMEOUT = 20.0  # s [S: MCIS ramps 20 s]
 CAUGHT_UP = 1e-4  # rad, m: the ramp has reached the target
+MAX_GAP_PERIODS = 4  # a longer gap between two commands (a stall) is not caught up
 _HALTED = mi.FAULT_STATES | {mi.DISABLED, mi.INHIBITED}
 
 
@@ -68,6 +77,17 @@ def _describe(r: mi.Reply) -> str:
     """'base FAULT2 WATCHDOG', with the feedback's state when it is not finite."""
     text = f"base {r.state_name} {' '.join(r.fault_names())}".strip()
     return text if np.all(np.isfinite(r.feedback)) else f"{text}, feedback not finite"
+
+
+class _Limits:
+    """The limits limit_step reads of a platform, the accelerations scaled (a shorter window)."""
+
+    __slots__ = ("acceleration_max", "acceleration_min", "velocity_max", "velocity_min")
+
+    def __init__(self, platform: Platform, acceleration_scale: float) -> None:
+        self.velocity_min, self.velocity_max = platform.velocity_min, platform.velocity_max
+        self.acceleration_min = platform.acceleration_min * acceleration_scale
+        self.acceleration_max = platform.acceleration_max * acceleration_scale
 
 
 class SafetyGate:
@@ -92,6 +112,7 @@ class SafetyGate:
         self.pose = mi.from_moog(self.moog, self.revision, self._neutral_heave)
         self.velocity = np.zeros(6)
         self.target = self.pose.copy()
+        self.gap = self.dt  # real time between the last two commands (at rest before: one period)
 
     def legal(self, poses: np.ndarray, margin: float = GATE_MARGIN) -> np.ndarray:
         """(...,) True where poses (..., 6) are finite, inside the DOF limits, the interface's
@@ -134,12 +155,12 @@ class SafetyGate:
         return None
 
     def _brake_step(
-        self, pose: np.ndarray, velocity: np.ndarray, dt: float | None = None
+        self, pose: np.ndarray, velocity: np.ndarray, dt: float | None = None, window: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """One frame (of `dt`, default a period) of braking every DOF toward rest at the (weaker)
-        acceleration limit."""
+        acceleration limit over `window` (default dt) of velocity change."""
         dt = self.dt if dt is None else dt
-        step = self._brake * dt
+        step = self._brake * (dt if window is None else window)
         velocity = velocity - np.clip(velocity, -step, step)
         return pose + velocity * dt, velocity
 
@@ -163,15 +184,19 @@ class SafetyGate:
     def step(self, speed: float = 1.0, elapsed: float | None = None) -> tuple[np.ndarray, str]:
         """Advance one command; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped').
 
-        `elapsed` is the real time since the previous command (default: one period; the host
-        never sends sooner). The command moves as far as the limits allow over that time, up to
-        two periods (a stall is not caught up), and the velocity kept is the one the base saw,
-        over the real gap.
+        `elapsed` is the real time since the previous command left (default: one period; the
+        host never sends sooner). The command moves as far as the limits allow over that time
+        (up to MAX_GAP_PERIODS periods: a stall is not caught up), its velocity change limited
+        over min(gap, mean of this gap and the previous one), and the velocity kept is the one
+        the base sees over the real gap (see the module docstring).
         """
         p = self.platform
-        elapsed = self.dt if elapsed is None else max(float(elapsed), self.dt)
-        dt = min(elapsed, 2.0 * self.dt)
-        candidate, _ = limit_step(p, self.pose, self.velocity, self.target, dt, speed)
+        # At least a millisecond: a caller's clock that did not advance must not divide by zero.
+        elapsed = self.dt if elapsed is None else max(float(elapsed), 1e-3)
+        dt = min(elapsed, MAX_GAP_PERIODS * self.dt)
+        window = min(dt, 0.5 * (self.gap + dt))  # the acceleration's time base (both conventions)
+        limits = p if window == dt else _Limits(p, window / dt)
+        candidate, _ = limit_step(limits, self.pose, self.velocity, self.target, dt, speed)
         moog, pose, velocity = self._take(candidate, elapsed)
         verdict = "moved"
         if not self._safe(pose, velocity):
@@ -180,13 +205,13 @@ class SafetyGate:
             # same motion in the base's time); otherwise one step along the path the previous
             # command verified, with its per-period velocity, which by induction stays legal
             # (a late command then brakes harder in real time: the rare price of legality).
-            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity, dt)[0], elapsed)
-            if dt == self.dt or not self._safe(pose, velocity):
+            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity, dt, window)[0], elapsed)
+            if (dt == self.dt and window == dt) or not self._safe(pose, velocity):
                 moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0], self.dt)
             if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
                 moog, pose, velocity = self.moog, self.pose, np.zeros(6)
                 verdict = "stopped"
-        self.moog, self.pose, self.velocity = moog, pose, velocity
+        self.moog, self.pose, self.velocity, self.gap = moog, pose, velocity, dt
         return moog.copy(), verdict
 
     def _safe(self, pose: np.ndarray, velocity: np.ndarray) -> bool:
@@ -267,11 +292,12 @@ class MoogHost:
             self._enter("disarmed", "disarmed")
 
     def command_sent(self, t: float) -> None:
-        """The command of the last step left at `t` (the caller's clock, later than that step's
-        `now`): the next step's motion spans the time from then. A send delayed after its step
-        would otherwise make the next command come sooner than the gate assumed."""
+        """The command of the last step really left at `t` (the caller's clock; the step's `now`
+        was the caller's guess of it): the next step's motion spans the real gap from then, the
+        one the base sees. A send delayed after its step would otherwise make the next command
+        come sooner than the gate assumed."""
         if np.isfinite(self._t_command):
-            self._t_command = max(self._t_command, float(t))
+            self._t_command = float(t)
 
     def reply_age(self, now: float) -> float:
         """Seconds since the base last answered (inf: never)."""

@@ -38,6 +38,9 @@ from nvmp.session import Session
 from nvmp.udp import UdpEndpoint, UdpSender
 
 NET_PORT = 9910  # NVMP frames: not a Moog port, free of the usual services
+# How far the virtual base's listener may lag behind (datagrams waiting, NVMP's process stalled)
+# before the watchdog stops waiting for their arrival times and judges by the clock.
+LISTENER_LAG_S = 1.0
 
 
 class MoogBaseService:
@@ -55,27 +58,41 @@ class MoogBaseService:
         engage_delay: float = ENGAGE_DELAY,
         watchdog_s: float = WATCHDOG_S,
     ) -> None:
+        if not watchdog_s > 0:
+            raise ValueError(f"the watchdog timeout must be > 0 s, not {watchdog_s}")
+        self.watchdog_s = float(watchdog_s)
         self.base = VirtualMoogBase(platform, revision=revision, engage_delay=engage_delay, watchdog_s=watchdog_s)
         self._lock = threading.Lock()  # the listener's thread and the 60 Hz loop share the base
         self.holder: Session | None = None
         self._last_update = 0.0
-        self.endpoint = UdpEndpoint(self._datagram, host, port, name="moog-base")
+        # Timed: the watchdog judges each datagram by its kernel arrival stamp (nvmp/udp.py).
+        self.endpoint = UdpEndpoint(self._datagram, host, port, name="moog-base", timed=True)
 
-    def _datagram(self, data: bytes, address: tuple[str, int]) -> bytes | None:
+    def _datagram(self, data: bytes, address: tuple[str, int], arrived: float) -> bytes | None:
         with self._lock:
-            return self.base.receive(data, time.perf_counter())
+            return self.base.receive(data, arrived)
+
+    def _heard(self) -> float:
+        """Up to when the base has heard every datagram: now if the listener has handed over all
+        that arrived, else no later than the newest it handed over (the base's own arrival times
+        say that), bounded by LISTENER_LAG_S so a listener that hangs cannot keep the watchdog
+        from firing forever. Read before taking the lock: never waits for the listener."""
+        now = time.perf_counter()
+        return now if self.endpoint.caught_up() else now - LISTENER_LAG_S
 
     def follow(self, pose: np.ndarray) -> tuple[np.ndarray | None, str | None]:
         """The holder's target and phase this frame; its pose is the base's feedback."""
+        heard = self._heard()
         with self._lock:
             self._last_update = time.perf_counter()
-            target = self.base.update(self._last_update, pose)
+            target = self.base.update(self._last_update, pose, heard)
             return target, self.base.phase
 
     def tick(self) -> None:
         """No tab follows the base now: it moves its own model (called by the 60 Hz loop)."""
+        heard = self._heard()
         with self._lock:
-            self.base.update(time.perf_counter())
+            self.base.update(time.perf_counter(), heard=heard)
 
     @property
     def follower(self) -> Session | None:
@@ -97,18 +114,21 @@ class MoogBaseService:
                 self.holder = None
 
     def status(self) -> dict:
+        address = "{}:{}".format(*self.endpoint.address)  # a system call: outside the lock
         with self._lock:
             b = self.base
-            return {
-                "address": "{}:{}".format(*self.endpoint.address),
+            status = {
+                "address": address,
                 "state": b.state_name,
                 "faults": mi.describe_faults(b.faults),
                 "phase": b.phase,
                 "holder": None if self.holder is None else self.holder.id,
                 "counters": dict(b.counters),  # packets, valid, and each reason a datagram was refused
                 "last_error": b.last_error,
-                "udp": self.endpoint.stats(),
+                "watchdog_s": self.watchdog_s,
             }
+        status["udp"] = self.endpoint.stats()  # its own lock: not under the base's
+        return status
 
     def close(self) -> None:
         self.endpoint.close()
@@ -147,6 +167,7 @@ class FrameInputService:
         self.endpoint.close()
 
 
+MAX_LEAD_S = 0.002  # the step-to-send delay counted on at most (a longer one is a preemption)
 OUTPUT_ERRORS_TO_PARK = 30  # consecutive send-thread errors (0.5 s at 60 Hz) before a plain PARK
 PARK_ON_EXIT_S = 30.0  # how long shutting down waits for an engaged base to park
 EXIT_SILENCE_S = 2.0  # ... unless the base has not answered for this long
@@ -189,13 +210,14 @@ class MoogOutput:
         # the motion the base really got, which a receiver's clock only sees through its own
         # scheduling jitter.
         self.sent: deque[tuple[float, np.ndarray]] = deque(maxlen=600)
+        # From reading the clock for a step to its send: the recent median is added to the step's
+        # time, so the motion is reckoned over the gap the base will see.
+        self._delays: deque[float] = deque(maxlen=15)
+        self._lead = 0.0
         # STOP must not wait behind anything: stop() sets this flag (read by the thread without the
         # lock) and wakes the thread, which sends the first PARK at once instead of at its next period.
         self._park_requested = False
         self._wake = threading.Event()  # the thread waits on it between commands
-        # Held by the thread from its last look at the stop flag to the send, and by stop() for
-        # its PARK: no command decided before a stop can follow that stop's PARK.
-        self._sending = threading.Lock()  # tiny: a flag check and a send
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nvmp-moog-output", daemon=True)
         self._thread.start()
@@ -221,20 +243,22 @@ class MoogOutput:
         return None
 
     def stop(self) -> None:
-        """The stop button (anybody): park the base now. Never blocks (only non-blocking lock
-        attempts), and waits for no other thread: the first PARK leaves from the caller's thread
-        (under a busy thread each switch to another costs up to the 5 ms switch interval), unless
-        the output thread is in the instant between its last check and its send, in which case
-        that thread, woken at once, sends it right after."""
+        """The stop button (anybody): park the base now. Never blocks (no lock is waited for)
+        and waits for no other thread: the first PARK leaves from the caller's thread (under a
+        busy thread each switch to another costs up to the 5 ms switch interval), and the output
+        thread, woken at once, parks the host and sends PARK from then on.
+
+        The output thread looks at the stop flag just before each send, so a command it decided
+        before the stop is dropped; only one already past that look (a few bytecodes from its
+        send) can still reach the base after this PARK, and the thread's own PARK follows it at
+        once. The base ignores a position while it parks.
+        """
         self._park_requested = True  # read by the thread without the lock
         try:
             # The phase and the last pose sent are read without the lock (attributes replaced
             # whole); an armed host parks whatever it is doing, as host.park() decides.
-            if self.host.phase not in _NO_PARK and self._sending.acquire(blocking=False):
-                try:
-                    self.sender.send(mi.encode_command(mi.PARK, self.host.gate.moog))
-                finally:
-                    self._sending.release()
+            if self.host.phase not in _NO_PARK:
+                self.sender.send(mi.encode_command(mi.PARK, self.host.gate.moog))
             # The phase shows "parking" at once if the lock is free; if it is not, the thread parks.
             if self._lock.acquire(blocking=False):
                 try:
@@ -324,15 +348,17 @@ class MoogOutput:
                 self.host.park()
             if self.session is None:
                 desired = None
-            # Sampled after the replies were read: the motion is reckoned to (nearly) the send.
+            # Sampled after the replies were read, plus the step's usual time to the send: the
+            # gate reckons its motion over the gap the base will see (moog_host: real send times).
             now = time.perf_counter()
-            command = self.host.step(now, desired, reply, desired_time)
+            command = self.host.step(now + self._lead, desired, reply, desired_time)
         if command is None:
             return None
-        with self._sending:
-            if self._park_requested and command[:4] != _PARK_WORD:
-                return None  # a stop since this was decided: its PARK left already, nothing follows it
-            sent = self.sender.send_timed(command)
+        if self._park_requested and command[:4] != _PARK_WORD:
+            return None  # a stop since this was decided: its PARK has left, no motion follows it
+        sent = self.sender.send_timed(command)
+        self._delays.append(sent - now)
+        self._lead = min(float(np.median(self._delays)), MAX_LEAD_S)
         with self._lock:
             self.host.command_sent(sent)
         self.sent.append((sent, self.host.gate.pose.copy()))

@@ -13,6 +13,20 @@ counts what happens, so a bad packet, a handler bug or a flood never stops the l
 - `stats()` is a plain dict for the GUI: received, handled, bad by kind, packets/s, last error.
 
 The handler runs on the endpoint's thread: it must be quick and must lock what it shares.
+
+Arrival times (`timed=True`: `handler(data, address, arrived)`): when the datagram reached the
+socket, on the time.perf_counter() clock, not when this thread got round to it, so a stall of
+the process (the GIL held elsewhere, a lock, a slow handler) does not look like a late sender.
+On Linux it is the kernel's receive stamp (SO_TIMESTAMPNS), which is CLOCK_REALTIME: it is
+converted by its age, `perf_counter() - (time.time() - stamp)`, both clocks read together right
+after the receive. Error bound: the two clock reads (~1 us apart) plus any change of the
+realtime clock during the datagram's wait in the buffer: an NTP slew (at most 500 ppm, 0.05 ms
+on a 100 ms wait) or a step (settimeofday): an age below 0 is taken as 0 and one above
+MAX_AGE as MAX_AGE, so a stepped clock can misdate a datagram by at most MAX_AGE. Without
+kernel stamps the arrival is the receive time (the old behaviour); so it is for the first
+datagrams after the first stamping socket of the machine opens (the kernel turns stamping on by
+deferred work). `caught_up()` tells a
+timer whether every datagram that arrived so far has been handed over (see its docstring).
 """
 
 from __future__ import annotations
@@ -32,10 +46,15 @@ BURST = 256  # datagrams per drain before looking at the close flag again
 RECEIVE_BUFFER = 1 << 20  # kernel buffer asked for: a 10,000 packets/s flood fits a long pause
 
 Handler = Callable[[bytes, tuple[str, int]], bytes | None]
+TimedHandler = Callable[[bytes, tuple[str, int], float], bytes | None]  # + arrival (perf_counter s)
+MAX_AGE = 5.0  # s: a kernel stamp older than this is taken as this old (a stepped wall clock)
 # Linux reports how many datagrams the kernel dropped for a full receive buffer (SO_RXQ_OVFL, 40 in
 # asm-generic/socket.h; Python does not name it) with each datagram: a flood's losses get counted too.
 _RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
-_ANCILLARY = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
+# Kernel receive stamps, struct timespec (SO_TIMESTAMPNS, 35 in asm-generic/socket.h; unnamed too).
+_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_TIMESPEC = struct.Struct("@ll")
+_ANCILLARY = socket.CMSG_SPACE(4) + socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 class _Counters:
@@ -85,14 +104,17 @@ class UdpEndpoint:
 
     def __init__(
         self,
-        handler: Handler,
+        handler: Handler | TimedHandler,
         host: str = "127.0.0.1",
         port: int = 0,
         *,
         name: str = "udp",
         max_datagram: int = MAX_DATAGRAM,
+        timed: bool = False,
     ) -> None:
         self.handler = handler
+        self.timed = timed
+        self.last_arrival = -float("inf")  # arrival (perf_counter) of the newest datagram handed over
         self.name = name
         self.max_datagram = max_datagram
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -103,13 +125,22 @@ class UdpEndpoint:
             self._sock.close()
             raise
         self._sock.setblocking(False)
-        self._drops = False
+        self._drops = self._stamps = False
         if _RXQ_OVFL is not None and _ANCILLARY:
             try:
                 self._sock.setsockopt(socket.SOL_SOCKET, _RXQ_OVFL, 1)
                 self._drops = True
             except OSError:
                 pass
+        if timed and _TIMESTAMPNS is not None and _ANCILLARY:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, _TIMESTAMPNS, 1)
+                self._stamps = True
+            except OSError:
+                pass
+        # Held from each receive until its handler returns: `caught_up()` can tell "nothing is
+        # waiting" from "one datagram is in this thread's hands".
+        self._delivering = threading.Lock()
         self.counters = _Counters(
             "received", "handled", "bad", "oversize", "handler_errors", "replies", "send_errors", "kernel_drops"
         )
@@ -140,31 +171,60 @@ class UdpEndpoint:
             if not ready:
                 continue
             for _ in range(BURST):
-                try:
-                    if self._drops:
-                        data, ancillary, _flags, address = sock.recvmsg(self.max_datagram + 1, _ANCILLARY)
-                        for level, kind, payload in ancillary:
-                            if level == socket.SOL_SOCKET and kind == _RXQ_OVFL and len(payload) >= 4:
-                                self.counters.set("kernel_drops", struct.unpack("=I", payload[:4])[0])
-                    else:
-                        data, address = sock.recvfrom(self.max_datagram + 1)
-                except BlockingIOError:
-                    break
-                except OSError as exc:  # e.g. ICMP errors reported on a later receive
-                    if self._closed.is_set():
-                        return
-                    self.counters.error("send_errors", f"{type(exc).__name__}: {exc}")
-                    continue
-                self._one(data, address)
+                with self._delivering:
+                    try:
+                        received = self._receive(sock)
+                    except BlockingIOError:
+                        break
+                    except OSError as exc:  # e.g. ICMP errors reported on a later receive
+                        if self._closed.is_set():
+                            return
+                        self.counters.error("send_errors", f"{type(exc).__name__}: {exc}")
+                        continue
+                    self._one(*received)
 
-    def _one(self, data: bytes, address: tuple[str, int]) -> None:
+    def _receive(self, sock: socket.socket) -> tuple[bytes, tuple[str, int], float]:
+        """One datagram: (data, address, arrival on the perf_counter clock)."""
+        if not (self._drops or self._stamps):
+            data, address = sock.recvfrom(self.max_datagram + 1)
+            return data, address, time.perf_counter()
+        data, ancillary, _flags, address = sock.recvmsg(self.max_datagram + 1, _ANCILLARY)
+        now, wall = time.perf_counter(), time.time()  # together: the realtime -> perf_counter offset
+        arrived = now
+        for level, kind, payload in ancillary:
+            if level != socket.SOL_SOCKET:
+                continue
+            if kind == _RXQ_OVFL and len(payload) >= 4:
+                self.counters.set("kernel_drops", struct.unpack("=I", payload[:4])[0])
+            elif kind == _TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack(payload[: _TIMESPEC.size])
+                arrived = now - min(max(wall - (sec + nsec * 1e-9), 0.0), MAX_AGE)
+        return data, address, arrived
+
+    def caught_up(self) -> bool:
+        """True if every datagram that arrived before this call has been handled (its handler
+        returned). Never blocks: False while this thread is receiving or handling one, or while
+        one waits in the buffer. A timer judging a sender's silence (a watchdog) may judge it up
+        to the time read before this call when True; when False it must wait for the arrivals."""
+        if not self._delivering.acquire(blocking=False):
+            return False
+        try:
+            ready, _, _ = select.select([self._sock], [], [], 0)
+            return not ready
+        except (OSError, ValueError):  # closed: nothing more will arrive
+            return True
+        finally:
+            self._delivering.release()
+
+    def _one(self, data: bytes, address: tuple[str, int], arrived: float) -> None:
         c = self.counters
         c.packet()
+        self.last_arrival = arrived
         if len(data) > self.max_datagram:
             c.error("oversize", f"datagram over {self.max_datagram} bytes from {address[0]}")
             return
         try:
-            reply = self.handler(data, address)
+            reply = self.handler(data, address, arrived) if self.timed else self.handler(data, address)
         except PacketError as exc:
             c.error("bad", str(exc), exc.kind)
             return

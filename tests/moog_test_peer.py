@@ -66,6 +66,57 @@ class PeerHost:
         self.sock.close()
 
 
+class StreamingHost:
+    """A host on its own thread that keeps time whatever the base does: ENGAGE until a reply says
+    ENGAGED, then NEW_POSITION at neutral, every `period` s on a fixed schedule, never waiting for
+    a reply (replies are read without blocking). `sent` holds each send time (perf_counter)."""
+
+    def __init__(self, address: tuple[str, int], period: float = 1 / 60) -> None:
+        self.address, self.period = address, period
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.sent: list[float] = []
+        self.states: list[int] = []  # the state of each reply, in order
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        word, k, start = ENGAGE, 0, time.perf_counter()
+        while not self._stop.is_set():
+            while True:
+                try:
+                    reply = parse_reply(self.sock.recv(2048))
+                except (BlockingIOError, struct.error):
+                    break
+                except OSError:
+                    return
+                self.states.append(reply["state"])
+                if reply["state"] == ENGAGED:
+                    word = NEW_POSITION
+            self.sent.append(time.perf_counter())
+            try:
+                self.sock.sendto(command(word), self.address)
+            except OSError:
+                pass
+            k += 1
+            self._stop.wait(max(0.0, start + k * self.period - time.perf_counter()))
+
+    @property
+    def max_gap(self) -> float:
+        return max((b - a for a, b in zip(self.sent, self.sent[1:], strict=False)), default=0.0)
+
+    def stop(self) -> None:
+        """Stop sending (the socket stays open: the base's late replies are not refused)."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def close(self) -> None:
+        self.stop()
+        self.sock.close()
+
+
 class FakeBase:
     """A fake real base on 127.0.0.1 (see the module docstring); `commands` is every (word, dofs) received."""
 

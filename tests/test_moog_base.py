@@ -161,6 +161,32 @@ def test_watchdog_trips_and_parks_then_reset():
     assert (r.state, r.faults) == (mi.IDLE, 0)
 
 
+def test_the_watchdog_judges_arrivals_so_a_stall_of_nvmp_does_not_fault_a_host_on_time():
+    base, t = engaged_base(watchdog_s=0.1)
+    # NVMP stalls 150 ms: the host's datagrams arrive every frame but wait in the socket. The
+    # 60 Hz loop runs first; the shell says it has heard everything only up to t.
+    arrivals = [t + DT * (k + 1) for k in range(9)]
+    base.update(t + 0.15, heard=t)
+    assert base.state == mi.ENGAGED
+    for a in arrivals:  # handled late, each with its arrival time
+        assert mi.decode_reply(base.receive(cmd(mi.NEW_POSITION), a)).state == mi.ENGAGED
+    base.update(t + 0.155)  # caught up
+    assert base.state == mi.ENGAGED and base.counters["watchdog"] == 0
+    # The host stops: judged by the clock once the shell has heard everything.
+    base.update(arrivals[-1] + 0.09)
+    assert base.state == mi.ENGAGED
+    base.update(arrivals[-1] + 0.11)
+    assert base.state == mi.FAULT2 and base.faults & mi.WATCHDOG
+
+
+def test_a_host_that_paused_is_faulted_by_its_next_arrival_even_when_it_is_handled_late():
+    base, t = engaged_base(watchdog_s=0.1)
+    base.update(t + 0.3, heard=t)  # the listener lags; the host really paused 0.15 s
+    assert base.state == mi.ENGAGED
+    r = mi.decode_reply(base.receive(cmd(mi.NEW_POSITION), t + 0.15))
+    assert r.state == mi.FAULT2 and r.faults & mi.WATCHDOG
+
+
 def test_watchdog_also_during_engage_and_not_in_idle():
     base = VirtualMoogBase(P, engage_delay=5.0, watchdog_s=0.1)
     base.update(0.0)

@@ -407,6 +407,41 @@ def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
     np.testing.assert_array_equal(gate.target, held)
 
 
+def assert_within_limits_in_real_time(times, poses, start=None):
+    """The base's view of commands sent at `times`, at rest at `start` one period before the
+    first: velocity = pose change / real gap; acceleration = velocity change between consecutive
+    commands / the time between the middles of their gaps, and also / the later gap."""
+    start = P.neutral if start is None else start
+    times = np.concatenate([[times[0] - 2 * DT, times[0] - DT], times])
+    poses = np.vstack([start, start, poses])
+    gaps = np.diff(times)
+    v = np.diff(poses, axis=0) / gaps[:, None]
+    dv = np.diff(v, axis=0)
+    tol_v, tol_a = 1e-5, 1e-2  # float32 rounding of the sent values: ~3e-8 m per frame
+    assert np.all(v <= P.velocity_max + tol_v) and np.all(v >= P.velocity_min - tol_v)
+    for window in (0.5 * (gaps[1:] + gaps[:-1]), gaps[1:]):
+        a = dv / window[:, None]
+        worst = np.max(np.maximum(a / P.acceleration_max, a / P.acceleration_min))
+        assert np.all(a <= P.acceleration_max + tol_a) and np.all(a >= P.acceleration_min - tol_a), worst
+
+
+def jittery_stream(segments, gaps):
+    """Run an engaged host with commands `gaps` apart (an iterator); (times, poses, host) of the
+    NEW_POSITIONs and where the stream started."""
+    host, t = engaged_host(ramp_speed=1.0)
+    # The ramp's first command (sent by engaged_host at t) left from rest at the engaged pose.
+    start = mi.from_moog(mi.to_float32(NEUTRAL_MOOG))
+    times, packets = [t], [mi.encode_command(mi.NEW_POSITION, host.gate.moog)]
+    for target, frames in segments:
+        for _ in range(frames):
+            t += next(gaps)
+            packet = host.step(t, target, reply(mi.ENGAGED))
+            if packet is not None and mi.decode_command(packet).word == mi.NEW_POSITION:
+                times.append(t)
+                packets.append(packet)
+    return np.array(times), sent_poses(packets), host, start
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     st.lists(
@@ -416,22 +451,25 @@ def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
     ),
     st.integers(0, 2**31),
 )
-def test_on_a_jittery_clock_the_velocity_holds_per_real_second(segments, seed):
-    """Commands late by up to 20 ms (Python threads under load): the pose change between two
-    commands over the real time between them stays within the velocity limits, and every pose
-    sent is legal."""
+def test_on_a_jittery_clock_the_velocity_and_acceleration_hold_per_real_second(segments, seed):
+    """Commands late by up to 20 ms (Python threads under load): the velocity and acceleration
+    the base sees, by the real send times, stay within the limits, and every pose sent is legal."""
     rng = np.random.default_rng(seed)
-    host, t = engaged_host(ramp_speed=1.0)
-    times, packets = [], []
-    for target, frames, jitter in segments:
-        for _ in range(frames):
-            t += DT + jitter * rng.random()
-            packet = host.step(t, target, reply(mi.ENGAGED))
-            if packet is not None and mi.decode_command(packet).word == mi.NEW_POSITION:
-                times.append(t)
-                packets.append(packet)
-    poses = sent_poses(packets)
+    gaps = iter([DT + jitter * rng.random() for _, frames, jitter in segments for _ in range(frames)])
+    times, poses, host, start = jittery_stream([(target, frames) for target, frames, _ in segments], gaps)
     assert np.all(P.is_legal(poses))
+    event("braked" if host.counters["braked"] else "never braked")
     if len(poses) > 1:
-        v = np.diff(poses, axis=0) / np.diff(times)[:, None]
-        assert np.all(v <= P.velocity_max + 1e-5) and np.all(v >= P.velocity_min - 1e-5)
+        assert_within_limits_in_real_time(times, poses, start)
+
+
+@pytest.mark.parametrize("pattern", [(0.023, 0.018), (0.018, 0.023), (DT, 0.030), (0.040, DT)])
+def test_alternating_gaps_keep_the_acceleration_the_base_sees_within_the_limits(pattern):
+    """The field report: a 23 ms gap then an 18 ms one (and the like) took the acceleration the
+    base saw to 1.07-1.58x the limit; toward far targets and back, at full speed."""
+    far = [POOL[i] for i in (3, 50, 120, 200)]
+    segments = [(target, 60) for target in far] + [(P.neutral, 90)]
+    gaps = (pattern[k % 2] for k in range(10**6))
+    times, poses, host, start = jittery_stream(segments, gaps)
+    assert np.all(P.is_legal(poses)) and len(poses) > 300
+    assert_within_limits_in_real_time(times, poses, start)

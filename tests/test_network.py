@@ -26,6 +26,7 @@ from moog_test_peer import (
     WATCHDOG,
     FakeBase,
     PeerHost,
+    StreamingHost,
     wait_until,
 )
 
@@ -459,3 +460,57 @@ def test_stop_sends_the_first_park_at_once_not_at_the_next_period(hog):
     # 33 ms with the GIL hogged: the PARK waited for the thread's next period). Bounds a loaded
     # 2-core machine keeps, which still fail a stop that waits for the next period.
     assert p50 < 3.0 and p99 < 10.0, (p50, p99)
+
+
+# ---- the virtual base's watchdog judges by arrival, not by when NVMP got round to it ----------------------
+def test_a_host_on_time_is_not_faulted_by_a_stalled_base_and_one_that_stops_is():
+    """The base's processing stalls 150 ms at a time (its lock held, as a busy process would)
+    while a host sends on time: no watchdog fault. Then the host stops: a fault within the
+    timeout (plus a tick and generous slack for a loaded machine)."""
+    base = MoogBaseService(P, port=0, engage_delay=0.0, watchdog_s=0.1)
+    roles = NetworkRoles(moog_base=base)
+    loop = Loop(roles)
+    host = StreamingHost(base.endpoint.address)
+    done = threading.Event()
+    stalls = []
+
+    def stall() -> None:
+        while not done.wait(0.25):
+            with base._lock:
+                time.sleep(0.15)
+            stalls.append(1)
+
+    staller = threading.Thread(target=stall, daemon=True)
+    try:
+        try:
+            loop.until(lambda: ENGAGED in host.states, 15, "ENGAGED")
+        except AssertionError:
+            if host.max_gap > 0.09:  # the base rightly faulted a late host while it rose
+                pytest.skip(f"the host itself was late ({host.max_gap * 1000:.0f} ms): the machine is too loaded")
+            raise
+        staller.start()
+        loop.run(3.0)
+        done.set()
+        staller.join()
+        status = base.status()
+        if host.max_gap > 0.09:
+            pytest.skip(f"the host itself was late ({host.max_gap * 1000:.0f} ms): the machine is too loaded")
+        print(f"host's largest gap {host.max_gap * 1000:.0f} ms, {len(stalls)} stalls of 150 ms, {status['state']}")
+        assert len(stalls) >= 5
+        assert status["state"] == "ENGAGED" and status["counters"]["watchdog"] == 0, status
+        host.stop()
+        last = host.sent[-1]
+        faulted = []
+
+        def note_the_fault() -> None:
+            if not faulted and base.base.state == FAULT2:
+                faulted.append(time.perf_counter())
+
+        loop.until(lambda: base.status()["state"] == "FAULT2", 2, "the watchdog", note_the_fault)
+        delay = (faulted[0] if faulted else time.perf_counter()) - last
+        print(f"host stopped -> watchdog fault after {delay * 1000:.0f} ms (timeout 100 ms)")
+        assert delay < 0.1 + 0.15
+    finally:
+        done.set()
+        host.close()
+        base.close()

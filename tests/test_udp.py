@@ -323,3 +323,33 @@ def test_flood_of_bad_packets_is_counted_and_the_base_keeps_working():
         assert st["oversize"] + c["size"] + c["unknown word"] + c["nan"] + c["valid"] == st["received"]
         assert c["valid"] == 2
         assert base.faults == 0 and base.state in (mi.STANDBY, mi.ENGAGED)
+
+
+# ---- arrival times and kernel drops ----------------------------------------------------------------------
+def test_a_timed_handler_gets_each_datagrams_arrival_not_when_it_was_handled():
+    """Five datagrams sent at once to a handler that takes 40 ms each: handled 40 ms apart, but
+    each carries its arrival (the kernel's stamp on Linux), all within a few ms of the send."""
+    handled, arrivals, release = [], [], threading.Event()
+
+    def slow(data, address, arrived):
+        release.wait(2.0)
+        time.sleep(0.04)
+        handled.append(time.perf_counter())
+        arrivals.append(arrived)
+
+    with UdpEndpoint(slow, timed=True) as ep, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        assert ep.caught_up()
+        # The kernel turns stamping on a moment after the first socket asks (deferred work):
+        # datagrams before that are stamped when read.
+        time.sleep(0.2)
+        start = time.perf_counter()
+        for k in range(5):
+            s.sendto(bytes([k]), ep.address)
+        sent = time.perf_counter()
+        time.sleep(0.05)
+        assert not ep.caught_up()  # one in the handler's hands, four waiting
+        release.set()
+        assert peer.wait_until(lambda: len(handled) == 5 and ep.caught_up(), 3.0)
+    assert handled[-1] - handled[0] > 0.15
+    assert all(start - 1e-3 <= a <= sent + 5e-3 for a in arrivals), [a - start for a in arrivals]
+    assert arrivals == sorted(arrivals)
