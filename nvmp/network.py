@@ -173,6 +173,54 @@ PARK_ON_EXIT_S = 30.0  # how long shutting down waits for an engaged base to par
 EXIT_SILENCE_S = 2.0  # ... unless the base has not answered for this long
 
 
+# Wrong operator tokens (arm, reset) are throttled: each source (a tab) waits THROTTLE_FIRST_S
+# after its first wrong token, twice as long after each further one, up to THROTTLE_MAX_S; all
+# sources together get at most THROTTLE_BURST wrong tokens at once and THROTTLE_RATE per second
+# after that (new tabs get no fresh budget). While a wait runs no token is compared at all, the
+# right one neither: it works once the wait is over. The price: a flood of wrong tokens also
+# delays the operator's arm (never STOP, which needs no token).
+THROTTLE_FIRST_S = 0.5
+THROTTLE_MAX_S = 30.0
+THROTTLE_BURST = 5
+THROTTLE_RATE = 0.5  # wrong tokens per second, all sources together
+
+
+class _Throttle:
+    """Back-off for failed token checks, per source and global (see THROTTLE_*); thread-safe."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._sources: dict[object, tuple[int, float]] = {}  # source -> (failures in a row, wait until)
+        self._budget = float(THROTTLE_BURST)
+        self._t_budget = time.monotonic()
+
+    def _refill(self, now: float) -> None:
+        self._budget = min(float(THROTTLE_BURST), self._budget + (now - self._t_budget) * THROTTLE_RATE)
+        self._t_budget = now
+
+    def wait(self, source: object, now: float) -> float:
+        """Seconds before an attempt from `source` may be checked (0: now)."""
+        with self._lock:
+            self._refill(now)
+            _, until = self._sources.get(source, (0, 0.0))
+            overall = 0.0 if self._budget >= 1.0 else (1.0 - self._budget) / THROTTLE_RATE
+            return max(until - now, overall, 0.0)
+
+    def failed(self, source: object, now: float) -> None:
+        with self._lock:
+            self._refill(now)
+            self._budget -= 1.0
+            failures, _ = self._sources.get(source, (0, 0.0))
+            delay = min(THROTTLE_FIRST_S * 2.0**failures, THROTTLE_MAX_S)
+            self._sources[source] = (failures + 1, now + delay)
+            if len(self._sources) > 1000:  # bounded: forget sources whose wait is long over
+                self._sources = {k: v for k, v in self._sources.items() if v[1] > now - THROTTLE_MAX_S}
+
+    def succeeded(self, source: object) -> None:
+        with self._lock:
+            self._sources.pop(source, None)
+
+
 _NO_PARK = ("disarmed", "fault", "resetting")  # phases in which host.park() does nothing
 _PARK_WORD = struct.pack(">I", mi.PARK)
 
@@ -201,6 +249,7 @@ class MoogOutput:
         self.period = 1.0 / rate_hz
         self.sender = UdpSender(host, port)
         self.token = token or secrets.token_urlsafe(12)
+        self._throttle = _Throttle()
         self.session: Session | None = None  # the tab whose motion goes out
         self._lock = threading.Lock()
         self._offer: tuple[np.ndarray, float] | None = None  # (pose, time) from the loop
@@ -223,12 +272,27 @@ class MoogOutput:
         self._thread.start()
 
     def authorised(self, token: str) -> bool:
+        """The token is the operator's (constant-time compare; not throttled: see `_check`)."""
         return hmac.compare_digest(token.encode(), self.token.encode())
 
-    def arm(self, session: Session, token: str) -> str | None:
-        """Operator: send this session's motion. Returns why not, or None."""
+    def _check(self, token: str, source: object) -> str | None:
+        """Why `token` from `source` is refused (throttled or wrong), or None if it is right."""
+        now = time.monotonic()
+        wait = self._throttle.wait(source, now)
+        if wait > 0:
+            return f"too many wrong operator tokens: try again in {wait:.1f} s"
         if not self.authorised(token):
+            self._throttle.failed(source, now)
             return "wrong operator token"
+        self._throttle.succeeded(source)
+        return None
+
+    def arm(self, session: Session, token: str) -> str | None:
+        """Operator: send this session's motion. Returns why not, or None. Wrong tokens are
+        throttled per tab and overall (THROTTLE_*)."""
+        problem = self._check(token, ("session", session.id))
+        if problem:
+            return problem
         with self._lock:
             phase = self.host.phase
             if phase != "disarmed":
@@ -268,9 +332,12 @@ class MoogOutput:
         finally:
             self._wake.set()
 
-    def reset(self, token: str) -> str | None:
-        if not self.authorised(token):
-            return "wrong operator token"
+    def reset(self, token: str, source: object = None) -> str | None:
+        """Operator: clear the base's latched faults. `source` (e.g. the tab's session) keys the
+        throttle of wrong tokens, as for arm()."""
+        problem = self._check(token, ("session", source.id) if isinstance(source, Session) else source)
+        if problem:
+            return problem
         with self._lock:
             self.host.reset()
         return None
@@ -369,6 +436,7 @@ class MoogOutput:
             status = self.host.status()
             status["session"] = None if self.session is None else self.session.id
         status["peer"] = "{}:{}".format(*self.sender.peer)
+        status["udp"] = self.sender.stats()  # replies received, kernel_drops among them
         status["bad_replies"] = self.bad_replies
         status["errors"] = self.errors
         return status

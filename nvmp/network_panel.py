@@ -88,7 +88,7 @@ class NetworkPanel:
         self._notify("Stop", "the motion base is parking", False)
 
     def _reset(self) -> None:
-        problem = self.output.reset(str(self.token.value))
+        problem = self.output.reset(str(self.token.value), self.session)
         if problem:
             self._notify("Not reset", problem, True)
         else:
@@ -122,7 +122,7 @@ class NetworkPanel:
             rows.append(
                 f"<b>{source.label}</b> udp {st['address']}: {html.escape(detail)}<br>"
                 f"packets {udp.get('received', 0)} ({udp.get('packets_per_s', 0)}/s), refused: {html.escape(bad)}, "
-                f"oversize {udp.get('oversize', 0)}"
+                f"oversize {udp.get('oversize', 0)}, dropped by the kernel (buffer full) {udp.get('kernel_drops', 0)}"
                 + (f"<br><i>last error: {html.escape(str(last_error))}</i>" if last_error else "")
             )
         if self.output is not None:
@@ -133,6 +133,7 @@ class NetworkPanel:
             rows.append(
                 f"<b>Motion base output</b> to udp {st['peer']}: {st['phase']}{armed}; base "
                 f"{st['base_state'] or 'silent'}, faults {html.escape(faults)}; sent {st['counters']['sent']}"
+                f", replies {st['udp'].get('received', 0)} (dropped by the kernel {st['udp'].get('kernel_drops', 0)})"
                 + (f"; {html.escape(counts)}" if counts else "")
             )
         return _div("<br>".join(rows))

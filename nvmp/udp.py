@@ -111,6 +111,7 @@ class UdpEndpoint:
         name: str = "udp",
         max_datagram: int = MAX_DATAGRAM,
         timed: bool = False,
+        receive_buffer: int = RECEIVE_BUFFER,
     ) -> None:
         self.handler = handler
         self.timed = timed
@@ -119,7 +120,7 @@ class UdpEndpoint:
         self.max_datagram = max_datagram
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
             self._sock.bind((host, port))
         except OSError:
             self._sock.close()
@@ -276,7 +277,14 @@ class UdpSender:
             raise
         self._sock.setblocking(False)
         self.peer: tuple[str, int] = self._sock.getpeername()[:2]  # kept: still known once closed
-        self.counters = _Counters("sent", "send_errors", "received", "oversize", "receive_errors")
+        self.counters = _Counters("sent", "send_errors", "received", "oversize", "receive_errors", "kernel_drops")
+        self._drops = False  # the base's replies the kernel dropped (buffer full: this side stalled)
+        if _RXQ_OVFL is not None and _ANCILLARY:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, _RXQ_OVFL, 1)
+                self._drops = True
+            except OSError:
+                pass
 
     def send(self, data: bytes) -> bool:
         try:
@@ -299,7 +307,13 @@ class UdpSender:
         out: list[bytes] = []
         while len(out) < limit:
             try:
-                data = self._sock.recv(self.max_datagram + 1)
+                if self._drops:  # one system call either way; the count rides along
+                    data, ancillary, _flags, _address = self._sock.recvmsg(self.max_datagram + 1, _ANCILLARY)
+                    for level, kind, payload in ancillary:
+                        if level == socket.SOL_SOCKET and kind == _RXQ_OVFL and len(payload) >= 4:
+                            self.counters.set("kernel_drops", struct.unpack("=I", payload[:4])[0])
+                else:
+                    data = self._sock.recv(self.max_datagram + 1)
             except BlockingIOError:
                 break
             except OSError as exc:

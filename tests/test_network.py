@@ -205,7 +205,9 @@ def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
         follower.follow_network(base)
         loop.run(3.0)  # the source rises to neutral
         assert output.arm(source, "guess") == "wrong operator token" and not output.host.armed
-        assert output.arm(source, "s3cret") is None
+        assert "too many wrong operator tokens" in output.arm(source, "s3cret")  # throttled: not even compared
+        time.sleep(0.55)
+        assert output.arm(source, "s3cret") is None  # the wait is over: the right token works
         loop.until(lambda: output.status()["phase"] == "streaming", 15, "the host to stream")
         assert base.status()["state"] == "ENGAGED"
         source.set_dof(ROLL, 0.12)
@@ -220,6 +222,12 @@ def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
         v = np.diff(sent, axis=0) / np.diff(times)[:, None]
         assert np.all(v <= P.velocity_max * 1.05) and np.all(v >= P.velocity_min * 1.05)
         assert np.abs(v).max() > 0.4  # it did move at speed
+        # Acceleration by the real send times (velocity change / time between the gaps' middles).
+        gaps = np.diff(times)
+        a = np.diff(v, axis=0) / (0.5 * (gaps[1:] + gaps[:-1]))[:, None]
+        worst = np.max(np.maximum(a / P.acceleration_max, a / P.acceleration_min))
+        print(f"real send times: worst acceleration {worst:.3f}x the limit over {len(a)} commands")
+        assert worst < 1.25  # bench/bench_network.py prints the tight figure
         assert legal_all_along(sent)
         output.stop()
         loop.until(lambda: base.status()["state"] == "IDLE", 20, "the base to park")
@@ -514,3 +522,84 @@ def test_a_host_on_time_is_not_faulted_by_a_stalled_base_and_one_that_stops_is()
         done.set()
         host.close()
         base.close()
+
+
+def test_wrong_operator_tokens_are_throttled_per_tab_and_overall():
+    """Guessing as fast as possible: before, every guess was compared (2.2 million/s in process,
+    2-4k/s through the GUI); now a wait doubles per wrong token per tab and all tabs together
+    share a small budget, so a second of guessing gets a handful compared."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as nobody:
+        nobody.bind(("127.0.0.1", 0))
+        output = MoogOutput(P, *nobody.getsockname(), token="t")
+        try:
+            tabs = [Session(P) for _ in range(20)]  # new tabs get no fresh budget
+            compared = tried = 0
+            end = time.perf_counter() + 1.0
+            while time.perf_counter() < end:
+                for tab in tabs:
+                    tried += 1
+                    compared += output.arm(tab, f"guess{tried}") == "wrong operator token"
+            print(f"wrong tokens compared in 1 s: {compared} of {tried} tried")
+            assert compared <= 6 and tried > 1000
+            problem = output.arm(tabs[0], "t")
+            assert problem is not None and "try again in" in problem and not output.host.armed
+            wait = float(problem.rpartition("in ")[2].split()[0])
+            assert 0.5 <= wait <= 30
+            time.sleep(wait + 0.1)
+            assert output.arm(tabs[0], "t") is None and output.host.armed  # after the wait: it works
+        finally:
+            output.close(park_timeout=0)
+
+
+def test_the_panels_stop_arm_and_reset_run_on_viser_s_event_loop_and_show_kernel_drops():
+    """viser awaits coroutine-function callbacks on its event loop (viser/_gui_api.py) instead of
+    queueing them in its shared thread pool behind other tabs' work."""
+    import asyncio
+    import contextlib
+    import inspect
+
+    from nvmp.network_panel import NetworkPanel
+
+    class Widget(SimpleNamespace):
+        def on_click(self, cb):
+            self.callbacks.append(cb)
+
+        on_update = on_click
+
+    class Gui:
+        def __init__(self):
+            self.buttons = {}
+
+        def add_folder(self, *a, **k):
+            return contextlib.nullcontext()
+
+        def add_html(self, content):
+            return Widget(content=content, callbacks=[])
+
+        def add_dropdown(self, label, options, initial_value):
+            return Widget(value=initial_value, callbacks=[])
+
+        def add_text(self, label, value):
+            return Widget(value=value, callbacks=[])
+
+        def add_button(self, label, **k):
+            self.buttons[label.split(":")[0]] = w = Widget(callbacks=[])
+            return w
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as nobody:
+        nobody.bind(("127.0.0.1", 0))
+        output = MoogOutput(P, *nobody.getsockname(), token="t")
+        notes = []
+        try:
+            gui, session = Gui(), Session(P)
+            panel = NetworkPanel(gui, session, [], output, lambda *a: notes.append(a))
+            for name in ("Arm", "STOP", "Reset base faults"):
+                assert inspect.iscoroutinefunction(gui.buttons[name].callbacks[0]), name
+            panel.token.value = "t"
+            asyncio.run(gui.buttons["Arm"].callbacks[0](SimpleNamespace(client=object())))
+            assert output.host.armed
+            asyncio.run(gui.buttons["STOP"].callbacks[0](SimpleNamespace(client=object())))
+            assert output.host.phase == "parking" and notes[-1][0] == "Stop"
+            assert "dropped by the kernel 0" in panel._status_html()
+        finally:
+            output.close(park_timeout=0)

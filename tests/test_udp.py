@@ -353,3 +353,43 @@ def test_a_timed_handler_gets_each_datagrams_arrival_not_when_it_was_handled():
     assert handled[-1] - handled[0] > 0.15
     assert all(start - 1e-3 <= a <= sent + 5e-3 for a in arrivals), [a - start for a in arrivals]
     assert arrivals == sorted(arrivals)
+
+
+def test_a_flood_into_a_small_buffer_while_the_handler_is_slow_counts_the_kernels_drops():
+    """2,000 datagrams as fast as possible into a 4 KB receive buffer, the handler taking 1 ms
+    each: most are dropped by the kernel, and the count says how many (received + dropped =
+    sent; the count rides on the next datagram read, so one more follows after a pause)."""
+
+    def slow(data, address):
+        time.sleep(0.001)
+
+    with UdpEndpoint(slow, receive_buffer=4096) as ep, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for k in range(2000):
+            s.sendto(k.to_bytes(4, "big") * 8, ep.address)
+        assert peer.wait_until(lambda: not ep.stats()["received"] or ep.caught_up(), 10.0)
+        time.sleep(0.1)
+        s.sendto(b"last", ep.address)
+        assert peer.wait_until(lambda: ep.caught_up() and ep.stats()["handled"] == ep.stats()["received"], 5.0)
+        time.sleep(0.05)
+        st = ep.stats()
+    print(f"sent 2001, received {st['received']}, kernel drops {st['kernel_drops']}")
+    assert st["kernel_drops"] > 1000
+    assert st["received"] + st["kernel_drops"] == 2001
+
+
+def test_the_sender_counts_replies_the_kernel_dropped():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as base:
+        base.bind(("127.0.0.1", 0))
+        with UdpSender(*base.getsockname()) as link:
+            link._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer
+            link.send(b"hello")
+            _, host = base.recvfrom(64)
+            for _ in range(500):
+                base.sendto(b"x" * 32, host)  # nobody reads meanwhile: most are dropped
+            time.sleep(0.05)
+            got = len(link.receive())
+            base.sendto(b"last", host)
+            time.sleep(0.05)
+            got += len(link.receive())
+            st = link.stats()
+    assert st["kernel_drops"] > 0 and got + st["kernel_drops"] == 501, (got, st)
