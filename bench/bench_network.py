@@ -10,7 +10,7 @@ Phases, in one process, each against the same baseline (no traffic) run first:
              sent by a separate process so the sender does not share this process's GIL
 Per phase: tick work p50/p99 and lateness p99 of the loop (ms), the rate it held, this process's
 CPU (100 % = one core), and what the base counted. Goal: the loop holds 60 Hz and every bad
-packet is counted, not acted on.
+packet is counted, not acted on. First, the STOP latency: stop() to the first PARK's arrival.
 """
 
 from __future__ import annotations
@@ -141,10 +141,26 @@ def run_phase(label: str, seconds: float, traffic: str) -> dict:
     }
 
 
+def stop_latency(trials: int) -> None:
+    """STOP: ms from MoogOutput.stop() to the first PARK's kernel arrival at a fake base (the
+    tests' independent peer), quiet and with a thread hogging the GIL (tests/test_network.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from test_network import _stop_to_park_ms  # noqa: PLC0415 (only for this phase)
+
+    for hog in (False, True):
+        ms = _stop_to_park_ms(trials, hog)
+        p50, p99 = np.percentile(ms, [50, 99])
+        what = "GIL hogged" if hog else "quiet"
+        print(f"{'stop -> PARK':>17}: {what}, {trials} runs: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {ms.max():.3f} ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", "-d", type=float, default=10.0)
+    ap.add_argument("--stop-trials", type=int, default=200, help="trials of the STOP latency phase (0: skip)")
     args = ap.parse_args()
+    if args.stop_trials:
+        stop_latency(args.stop_trials)
     print(f"NVMP network benchmark: 30 platforms at 60 Hz, {args.duration:.0f} s per phase, {os.cpu_count()} CPUs")
     for label, traffic in (("baseline (quiet)", "quiet"), ("stream", "stream"), ("flood 10k/s", "flood")):
         r = run_phase(label, args.duration, traffic)
