@@ -33,7 +33,7 @@ from nvmp.ride import RideError, decode_upload, encode_binary, read_ride
 from nvmp.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.session import MACHINE_STATES, SCALING_METHODS, FrameReport, Session
 from nvmp.telemetry import GROUPS
-from nvmp.viser_adapter import forget_upload, guard_uploads
+from nvmp.viser_adapter import forget_upload, guard_uploads, run_javascript
 
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
@@ -95,6 +95,206 @@ Mouse: drag to orbit, right-drag to pan, wheel to zoom.
 """
 
 
+# ---- number boxes: applied on Enter or blur, never rewritten while being edited -----------------
+# viser's slider carries a number box that sends every keystroke (typing -0.25 sent 0 for "-0"
+# and the browser re-rendered it as "0"; typing 0.4066 in heave sent 0 first, clamped to 0.0506).
+# Here each value is a form holding a slider (its thumb acts live; its own box is hidden by
+# NUMBER_BOX_CSS), a text box whose keystrokes are only stored, and a hidden "focus" button.
+# NUMBER_BOX_JS makes blur submit the form and Enter blur the box, and clicks the focus button on
+# focus, so the server knows a box has focus before anything is typed in it. viser's client sends
+# a panel's messages through one 50 ms throttle that keeps only the latest, so the script waits
+# 100 ms before blurring (Enter) and 60 ms before submitting (blur): the last keystroke goes first.
+NUMBER_BOX_CSS = (
+    "<style>"
+    "form .mantine-Slider-root + .mantine-NumberInput-root{display:none}"
+    "form:has(.mantine-Slider-root) div:has(> .mantine-Button-root){display:none}"
+    "</style>"
+)
+NUMBER_BOX_JS = """
+if (!window.__nvmpNumberBoxes) {
+  window.__nvmpNumberBoxes = true;
+  const ours = (el) => el instanceof HTMLInputElement && el.type === "text" && el.form &&
+    el.form.querySelector(".mantine-Slider-root") !== null;
+  document.addEventListener("keydown", (e) => {
+    if (e.key === "Enter" && ours(e.target)) {
+      e.preventDefault();
+      const el = e.target;
+      setTimeout(() => el.blur(), 100);
+    }
+  }, true);
+  document.addEventListener("focusin", (e) => {
+    if (!ours(e.target)) return;
+    const mark = e.target.form.querySelector("button.mantine-Button-root");
+    if (mark) mark.click();
+  }, true);
+  document.addEventListener("focusout", (e) => {
+    if (!ours(e.target)) return;
+    const form = e.target.form;
+    setTimeout(() => { if (form.isConnected) form.requestSubmit(); }, 60);
+  }, true);
+}
+"""
+
+
+def outward(value: float, up: bool, digits: int = 4) -> float:
+    """`value` rounded to `digits` significant digits, away from the inside of the range (a slider
+    end: -0.366519 -> -0.3666 as a minimum). The session still clamps to the exact limit."""
+    if value == 0 or not math.isfinite(value):
+        return value
+    places = digits - 1 - math.floor(math.log10(abs(value)))
+    scale = 10.0**places
+    scaled = value * scale
+    rounded = math.ceil(scaled - 1e-9) if up else math.floor(scaled + 1e-9)
+    return round(rounded / scale, max(places, 0))
+
+
+class NumberBoxes:
+    """The number boxes of one tab; knows which box is being edited."""
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self.gui = client.gui
+        self.boxes: list[NumberBox] = []
+        self.lock = threading.RLock()  # the 60 Hz loop shows values while viser's loop handles input
+        self.gui.add_html(NUMBER_BOX_CSS)
+        run_javascript(client, NUMBER_BOX_JS)
+
+    def add(self, label: str, lo: float, hi: float, step: float, value: float, apply: Callable[[float], None],
+            refuse: Callable[[str, object, float, float], None], decimals: int) -> NumberBox:  # fmt: skip
+        box = NumberBox(self, label, lo, hi, step, value, apply, refuse, decimals)
+        self.boxes.append(box)
+        return box
+
+    def left_others(self, source: NumberBox) -> None:
+        """The trainee acted on `source`: any other box he was editing has lost focus (the blur
+        itself is reported by NUMBER_BOX_JS; without it this is how blur is inferred)."""
+        for box in self.boxes:
+            if box is not source:
+                box.left()
+
+
+class NumberBox:
+    """A slider whose thumb acts live and a text box applied on Enter or blur.
+
+    `lo`..`hi` is what is accepted (exact); the slider's ends are rounded outward for display.
+    The server rewrites the text box only while it is not being edited: not focused (as the focus
+    button reports) and holding no unsubmitted text."""
+
+    def __init__(self, owner: NumberBoxes, label: str, lo: float, hi: float, step: float, value: float,
+                 apply: Callable[[float], None], refuse: Callable[[str, object, float, float], None],
+                 decimals: int) -> None:  # fmt: skip
+        self.owner, self.label, self.lo, self.hi = owner, label, lo, hi
+        self.apply, self.refuse, self.decimals = apply, refuse, decimals
+        gui = owner.gui
+        self.form = gui.add_form(None)
+        with self.form:
+            self.slider = gui.add_slider(label, outward(lo, False), outward(hi, True), step, value)
+            self.text = gui.add_text("", self.fmt(value))
+            self.focus = gui.add_button(f"{label}: focus")  # clicked by NUMBER_BOX_JS, hidden
+        self.value = value  # what the panel last asked to show
+        self.shown = self.text.value  # what the server last wrote in the text box
+        self.focused = False
+        self.edited = False  # typed in since the server last wrote the box
+        self.slider.on_update(self._thumb)
+        self.text.on_update(self._typed)
+        self.focus.on_click(self._focused)
+        self.form.on_submit(self._submit)
+
+    def fmt(self, v: float) -> str:
+        text = f"{v:.{self.decimals}f}".rstrip("0").rstrip(".")
+        return "0" if text in ("-0", "") else text
+
+    @property
+    def editing(self) -> bool:
+        return self.focused or self.edited or self.text.value != self.shown
+
+    def set_range(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = lo, hi
+        self.slider.max = outward(hi, True)
+
+    # viser awaits coroutine callbacks on its event loop in message order: keystrokes, focus and
+    # submit are seen in the order the tab sent them. None of these waits for anything.
+    async def _thumb(self, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return  # the server's own write
+        self.owner.left_others(self)
+        try:
+            v = float(self.slider.value)
+        except (TypeError, ValueError):
+            v = math.nan
+        if not (math.isfinite(v) and self.slider.min <= v <= self.slider.max):
+            self.refuse(self.label, self.slider.value, self.slider.min, self.slider.max)
+            self.slider.value = self.value
+            return
+        v = min(max(v, self.lo), self.hi)
+        with self.owner.lock:
+            self.focused = False  # the thumb was grabbed: the box has no focus
+            self._write(v)
+        self.apply(v)
+
+    async def _typed(self, event: viser.GuiEvent) -> None:
+        if event.client is not None:
+            self.edited = True
+            self.owner.left_others(self)
+
+    async def _focused(self, event: viser.GuiEvent) -> None:
+        if event.client is not None:
+            self.owner.left_others(self)
+            self.focused = True
+
+    async def _submit(self, event: viser.GuiEvent) -> None:
+        self.commit()
+        with self.owner.lock:
+            self.focused = False
+            if not self.edited:
+                self._write(self.value)  # what passive updates skipped while it had focus
+
+    def left(self) -> None:
+        """This box lost focus (inferred): apply an edit it holds."""
+        self.commit()
+        self.focused = False
+
+    def commit(self) -> None:
+        """Apply the typed text, if there is any (Enter or blur without an edit applies nothing,
+        so a ride is not taken over by clicking into a box)."""
+        with self.owner.lock:
+            if not (self.edited or self.text.value != self.shown):
+                return
+            raw = str(self.text.value).strip().replace(",", ".").replace("\u2212", "-")
+            try:
+                v = float(raw)
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                self._write(self.value, force=True)
+                self.refuse(self.label, self.text.value, self.lo, self.hi)
+                return
+            v = min(max(v, self.lo), self.hi)
+            self.value = v
+            self._write(v, force=True)
+            self._slide(v)
+        self.apply(v)
+
+    def show(self, v: float, digits: int = 6) -> None:
+        """The server's value (a hotkey, a clamp, a ride): the thumb always moves; the text box
+        only while it is not being edited. Only changes are sent."""
+        v = round(float(v), digits)
+        with self.owner.lock:
+            self.value = v
+            self._slide(v)
+            if not self.editing:
+                self._write(v)
+
+    def _slide(self, v: float) -> None:
+        if self.slider.value != v:
+            self.slider.value = v
+
+    def _write(self, v: float, force: bool = False) -> None:
+        text = self.fmt(v)
+        self.shown, self.edited = text, False
+        if force or self.text.value != text:
+            self.text.value = text
+
+
 class TraineePanel:
     """The GUI of one client, bound to its session and scene."""
 
@@ -133,13 +333,15 @@ class TraineePanel:
             self.machine.on_update(lambda e: self._from_user(e, lambda: session.set_machine_state(self.machine.value)))
 
         with gui.add_folder("Inputs"):
-            # viser's slider carries its own number box: drag the thumb or type a value.
-            self.sliders: list[viser.GuiSliderHandle] = []
+            # Per DOF a slider (the thumb acts at once) and a number box (applied on Enter or blur).
+            self.numbers = NumberBoxes(client)
+            self.dof_boxes: list[NumberBox] = []
             for i, name in enumerate(DOF_NAMES):
                 lo, hi = float(p.dof_min[i]), float(p.dof_max[i])
-                slider = gui.add_slider(f"{name} ({DOF_UNITS[i]})", lo, hi, 0.001, float(session.target[i]))
-                slider.on_update(self._dof_callback(i, slider))
-                self.sliders.append(slider)
+                box = self.numbers.add(f"{name} ({DOF_UNITS[i]})", lo, hi, 0.001, float(session.target[i]),
+                                       functools.partial(self._set_dof, i), self._refused, 4)  # fmt: skip
+                self.dof_boxes.append(box)
+            self.sliders: list[viser.GuiSliderHandle] = [box.slider for box in self.dof_boxes]
             self.step_m = gui.add_number("step (m)", session.step_m, min=0.001, max=0.2, step=0.001)
             self.step_rad = gui.add_number("step (rad)", session.step_rad, min=0.001, max=0.3, step=0.001)
             self.step_m.on_update(lambda e: self._set_step("step_m", self.step_m, 0.001, 0.2))
@@ -152,13 +354,14 @@ class TraineePanel:
             self.upload = gui.add_upload_button(f"Upload ride (.ride, .csv; up to {UPLOAD_LIMIT >> 20} MB)")
             self.upload.on_upload(self._upload)
             self.transport = gui.add_button_group("Playback", ("Play", "Pause", "Stop"))
-            self.transport.on_click(lambda e: self._from_user(e, lambda: session.ride(self.transport.value.lower())))
+            transport = lambda: self._ride_value(self.transport.value.lower())  # noqa: E731
+            self.transport.on_click(lambda e: self._from_user(e, transport))
             self.loop = gui.add_checkbox("Loop", False)
             self.loop.on_update(lambda e: self._from_user(e, lambda: session.ride("loop", self.loop.value)))
-            self.ride_speed = gui.add_slider("Speed (x)", 0.25, 4.0, 0.25, 1.0)
-            self.ride_speed.on_update(lambda e: self._from_user(e, lambda: self._ride_number("speed", self.ride_speed)))
-            self.seek = gui.add_slider("Time (s)", 0.0, 1.0, 0.1, 0.0)
-            self.seek.on_update(lambda e: self._seek(e))
+            ride_value = functools.partial(functools.partial, self._ride_value)
+            self.speed_box = self.numbers.add("Speed (x)", 0.25, 4.0, 0.25, 1.0, ride_value("speed"), self._refused, 2)
+            self.seek_box = self.numbers.add("Time (s)", 0.0, 1.0, 0.1, 0.0, ride_value("seek"), self._refused, 1)
+            self.ride_speed, self.seek = self.speed_box.slider, self.seek_box.slider
             self.ride_clock = gui.add_html("")
         with gui.add_folder("Recording"):
             self.record = gui.add_button("Start recording")
@@ -169,6 +372,7 @@ class TraineePanel:
             self.download_bin.on_click(lambda e: self._from_user(e, lambda: self._download("binary")))
             self._recorded = None
         self._ride_shown = None
+        self._ride_note = ""  # why a fresh tab's ride plays from mid-way (until the trainee acts on it)
         self._unguard = guard_uploads(client, UPLOAD_LIMIT, self._upload_refused)
 
         with gui.add_folder("Scaling and warnings"):
@@ -202,6 +406,22 @@ class TraineePanel:
             )
         gui.add_command("Camera home", hotkey=CAMERA_HOTKEY).on_trigger(lambda e: self.camera_home())
         self.camera_home()
+        self._tell_mid_way_start()
+
+    def _tell_mid_way_start(self) -> None:
+        """The server may start a tab's ride playing from mid-way (`nvmp serve --play` starts each
+        tab at a different moment): say so once, and in the ride clock until the trainee acts."""
+        p = self.session.playback
+        if p is None or not p.playing or p.time_s < 0.05:
+            return
+        self._ride_note = f"started at {p.time_s:.0f} s so that every tab shows a different moment"
+        self.client.add_notification(
+            f"{p.title}: playing from {p.time_s:.0f} s",
+            f"The ride plays on a loop from {p.time_s:.0f} s so that every tab shows a different moment. "
+            "Stop goes back to its start; Time (s) seeks; the machine state switches to your inputs.",
+            color="blue",
+            auto_close_seconds=20.0,
+        )
 
     # ---- callbacks -----------------------------------------------------------------------
     def _from_user(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
@@ -228,33 +448,39 @@ class TraineePanel:
         if value is not None:
             setattr(self.session, name, value)
 
-    def _ride_number(self, action: str, handle: viser.GuiSliderHandle) -> None:
-        value = self._number(handle, handle.min, handle.max)
-        if value is not None:
-            self.session.ride(action, value)
+    def _refused(self, label: str, value: object, lo: float, hi: float) -> None:
+        self._notify("Value refused", f"{label}: {value!r} is not a number from {lo:g} to {hi:g}")
 
-    def _dof_callback(self, dof: int, source: viser.GuiSliderHandle) -> Callable:
-        def action() -> None:
-            value = self._number(source, source.min, source.max)
-            if value is not None:
-                self.session.set_dof(dof, value)
-            self._sync_inputs()
+    def _ride_value(self, action: str, value: float | None = None) -> None:
+        """Play/Pause/Stop, or a Speed or Time value from its box or thumb (checked and clamped by
+        NumberBox)."""
+        self._ride_note = ""  # the trainee has taken the ride in hand
+        self.session.ride(action, value)
 
-        return lambda event: self._from_user(event, action)
+    def _set_dof(self, dof: int, value: float) -> None:
+        """A DOF value from its box or thumb: the session takes over from another machine state
+        where the platform is, and clamps to the software limits."""
+        self.session.set_dof(dof, value)
+        self._sync_inputs()
 
     def _press(self, dof: int, direction: int) -> None:
         self.session.press(dof, direction)
         self._sync_inputs()
 
     def _sync_inputs(self) -> None:
-        """Show the session's target in the sliders (after a hotkey, a clamp, a park)."""
-        self._syncing = True
-        try:
-            self._shown_target = self.session.target.copy()
-            for i in range(6):
-                self.sliders[i].value = round(float(self.session.target[i]), 6)
-        finally:
-            self._syncing = False
+        """Show the session's target in the DOF inputs (after a hotkey, a clamp, a park); a box
+        being edited keeps what the trainee types."""
+        target = self.session.target.copy()
+        self._shown_target = target
+        for i, box in enumerate(self.dof_boxes):
+            box.show(float(target[i]))
+
+    def _show_pose(self, commanded: np.ndarray) -> None:
+        """While another machine state drives: the DOF inputs follow the commanded pose (at the
+        panel's rate; only changed values are sent), so taking over starts from what they show."""
+        self._shown_target = np.full(6, np.nan)  # back in keyboard: show the target again
+        for i, box in enumerate(self.dof_boxes):
+            box.show(float(commanded[i]), 4)
 
     def set_chart_view(self, view: str) -> None:
         """corner (one chart), large (all charts) or off."""
@@ -309,9 +535,6 @@ class TraineePanel:
         except BusyError as exc:
             self._notify("Ride not loaded", f"{name}: {exc}")
 
-    def _seek(self, event: viser.GuiEvent) -> None:
-        self._from_user(event, lambda: self._ride_number("seek", self.seek))
-
     def toggle_recording(self) -> None:
         with self._record_lock:
             self._toggle_recording()
@@ -360,6 +583,7 @@ class TraineePanel:
         """The tab closed: drop the upload guard and whatever upload viser still keeps."""
         self._unguard()
         forget_upload(self.upload)
+        self._ride_shown = None  # the ride (up to ~130 MB decoded) must not wait for the GC
         self.plots.close()
 
     # ---- info panels ---------------------------------------------------------------------
@@ -377,8 +601,10 @@ class TraineePanel:
             self._syncing = True
             self.machine.value = self.session.machine_state
             self._syncing = False
-        if self.session.machine_state == "keyboard" and not np.array_equal(self.session.target, self._shown_target):
-            self._sync_inputs()  # the target changed without the sliders (a command, a clamp)
+        if self.session.machine_state != "keyboard":
+            self._show_pose(report.commanded)
+        elif not np.array_equal(self.session.target, self._shown_target):
+            self._sync_inputs()  # the target changed without the inputs (a command, a clamp)
         while self.session.notices:
             self._notify("Notice", self.session.notices.pop(0))
         self._refresh_ride()
@@ -394,18 +620,20 @@ class TraineePanel:
         p = self.session.playback
         if p is None:
             return
+        if self._ride_shown is not p:  # a new ride: the Time slider spans it
+            self._ride_shown = p
+            self.seek_box.set_range(0.0, max(p.duration_s, 0.1))
+        self.seek_box.show(p.time_s, 1)
+        self.speed_box.show(p.speed, 2)
         self._syncing = True
         try:
-            if self._ride_shown is not p:  # a new ride: the seek slider spans it
-                self._ride_shown = p
-                self.seek.max = max(p.duration_s, 0.1)
-            self.seek.value = round(p.time_s, 1)
             self.loop.value = p.loop  # e.g. --play loops the offered ride
-            self.ride_speed.value = p.speed
         finally:
             self._syncing = False
-        state = "playing" if p.playing else ("finished" if p.finished else "paused")
-        text = f"{html.escape(p.title)}: {p.time_s:.1f} / {p.duration_s:.1f} s, {state}, {p.speed:g}x"
+        state = html.escape(ride_state_text(self.session))
+        text = f"{html.escape(p.title)}: {p.time_s:.1f} / {p.duration_s:.1f} s, {state}"
+        if self._ride_note and self.session.machine_state == "ride file":
+            text += f"<br>{html.escape(self._ride_note)}"
         self._set("ride", self.ride_clock, f'<div style="font-size:0.85em">{text}</div>')
 
     def _set(self, key: str, handle: viser.GuiHtmlHandle, text: str) -> None:
@@ -482,6 +710,20 @@ def forces_text(session: Session, report: FrameReport) -> str:
 def head_text(report: FrameReport) -> str:
     f = report.telemetry[_HEAD]
     return f"{float(np.linalg.norm(f)):.2f} g (x {f[0]:+.2f}, y {f[1]:+.2f}, z {f[2]:+.2f})"
+
+
+def ride_state_text(session: Session) -> str:
+    """What the loaded ride does, truthfully: only the ride file machine state plays it."""
+    p = session.playback
+    speed = f"{p.speed:g}x"
+    if session.machine_state != "ride file":
+        return f"loaded, not driving (machine state {session.machine_state}); Play drives it"
+    state = "playing" if p.playing else ("finished" if p.finished else "paused")
+    if p.playing and session.mode == "rising":
+        return f"{state} from neutral: the platform is rising to it, {speed}"
+    if p.playing and session.mode in Session.PARK_MODES + ("to_park",):
+        return f"{state}, held: the platform parks; Proceed to neutral or Play goes on"
+    return f"{state}, {speed}"
 
 
 def machine_state_text(session: Session) -> str:

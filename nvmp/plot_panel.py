@@ -10,6 +10,7 @@ the window; the exports (CSV of the window at the full 60 Hz, PNG of the chart) 
 
 from __future__ import annotations
 
+import html
 from collections.abc import Callable
 
 import numpy as np
@@ -47,11 +48,49 @@ class ChartBudget:
 MAX_POINTS = 120
 DEFAULT_WINDOW_S = 20.0
 DEFAULT_CHART = "dofs"
-# The corner screen sits at the bottom, right of the Status window, clear of the cabin; the large
-# view takes the 3D view's and the Status window's place, left of the control panel on a
-# 1280-pixel screen (negative y: measured from the bottom edge).
-CORNER = {"x": 354, "y": -12, "width": 420}
+# The corner screen sits at the bottom, right of the Status window and left of the control panel,
+# low and wide: at 1280x720 the platform (base included) stays above it (the platform's size
+# follows the window's height: at any size its base ends ~30 % above the bottom edge; the corner
+# screen takes ~27 %, 195 px at 720). The large view takes the 3D view's and the Status window's
+# place, left of the control panel on a 1280-pixel screen (negative y: from the bottom edge).
+CORNER = {"x": 350, "y": -6, "width": 580}
 LARGE = {"x": 12, "y": 12, "width": 910}
+CORNER_HEIGHT = 108  # px of the corner chart's canvas (axes included); the large view uses an aspect
+LARGE_ASPECT = 3.0
+
+
+def legend_html(spec: ChartSpec) -> str:
+    """The corner chart's title and legend in one or two lines: one swatch per colour with the
+    names drawn in it ("roll" for both roll lines: the title says which is dashed), limits last;"""
+    names: dict[str, list[str]] = {}
+    for s in spec.series:
+        names.setdefault(s.color, [])
+        if s.label not in names[s.color]:
+            names[s.color].append(s.label)
+    items = []
+    for color, labels in names.items():
+        kept = [x for x in labels if not any(x == f"{other} in" for other in labels)]
+        items.append(_legend_item(f"height:0.25em;background:{color}", " / ".join(kept)))
+    if spec.limits:
+        items.append(_legend_item(f"border-top:2px dotted {LIMIT_COLOR}", ", ".join(x for x, _ in spec.limits)))
+    items.append('<span style="white-space:nowrap;opacity:0.7">x: time (s)</span>')
+    title = f'<b style="margin-right:0.8em">{html.escape(spec.title)}</b>'
+    return f'<div style="font-size:0.75em;line-height:1.35;padding:0 0.5em">{title}{"".join(items)}</div>'
+
+
+def corner_axes(spec: ChartSpec) -> tuple[dict, ...]:
+    """Compact axes for the low corner chart: no x label (the legend line says "x: time (s)": the
+    simulation time in s), narrow y axis."""
+    return ({"size": 28}, {"label": spec.unit, "size": 44, "labelSize": 14})
+
+
+def large_axes(spec: ChartSpec) -> tuple[dict, ...]:
+    return ({"label": "simulation time (s)"}, {"label": spec.unit})
+
+
+def _legend_item(mark_style: str, text: str) -> str:
+    mark = f'<span style="display:inline-block;width:0.9em;vertical-align:middle;{mark_style}"></span>'
+    return f'<span style="white-space:nowrap;margin-right:0.7em">{mark} {html.escape(text)}</span>'
 
 
 def uplot_series(spec: ChartSpec) -> tuple[dict, ...]:
@@ -92,17 +131,19 @@ class PlotPanel:
         self.panel = gui.add_panel()
         empty = (np.zeros(1),)
         with self.panel.add_tab("Charts"):
+            # The corner chart's title and legend (the large view shows uPlot's under every chart).
+            self.legend = gui.add_html(legend_html(self.specs[DEFAULT_CHART]))
             self.charts: dict[str, viser.GuiUplotHandle] = {}
             for key, spec in self.specs.items():
                 series = uplot_series(spec)
                 self.charts[key] = gui.add_uplot(
                     data=empty * len(series),
                     series=series,
-                    title=spec.title,
+                    title=None,
                     scales={"x": {"time": False, "auto": True}},
-                    axes=({"label": "simulation time (s)"}, {"label": spec.unit}),
+                    axes=corner_axes(spec),
                     legend={"show": False},
-                    aspect=2.2,
+                    height=CORNER_HEIGHT,
                     visible=key == DEFAULT_CHART,
                 )
         with gui.add_folder("Charts"):
@@ -134,11 +175,17 @@ class PlotPanel:
 
     def _layout(self) -> None:
         visible = set(self.visible_keys())
+        large = bool(self.large.value)
         for key, handle in self.charts.items():
             handle.visible = key in visible
-            handle.aspect = 3.0 if self.large.value else 2.2
-            handle.legend = {"show": bool(self.large.value)}  # the corner screen has no room for one
-        self.panel.float(**(LARGE if self.large.value else CORNER))
+            handle.aspect = LARGE_ASPECT
+            handle.height = None if large else CORNER_HEIGHT
+            handle.title = self.specs[key].title if large else None
+            handle.axes = large_axes(self.specs[key]) if large else corner_axes(self.specs[key])
+            handle.legend = {"show": large}  # the corner has its own one-line legend
+        self.legend.content = legend_html(self.specs[self.selected])
+        self.legend.visible = not large
+        self.panel.float(**(LARGE if large else CORNER))
         self._redraw()
 
     def set_shown(self, shown: bool) -> None:

@@ -17,12 +17,9 @@ reaches either rate.
 from __future__ import annotations
 
 import asyncio
-import ctypes
-import ctypes.util
 import inspect
 import itertools
 import math
-import threading
 import time
 from collections.abc import Callable, Hashable
 
@@ -301,26 +298,6 @@ def send_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) 
     handle._queue_update("data", data)
 
 
-# ---- memory ------------------------------------------------------------------------------------
-_libc = None
-_trim_lock = threading.Lock()
-
-
-def give_back_memory() -> None:
-    """Return freed heap to the operating system (glibc keeps large freed blocks otherwise: a
-    closed tab's 32 MB ride stayed in the server's RSS). Cheap; call off the 60 Hz thread."""
-    global _libc
-    with _trim_lock:
-        if _libc is None:
-            name = ctypes.util.find_library("c")
-            try:
-                _libc = ctypes.CDLL(name) if name else False
-            except OSError:
-                _libc = False
-        if _libc and hasattr(_libc, "malloc_trim"):
-            _libc.malloc_trim(0)  # ctypes releases the GIL for the call
-
-
 # ---- what this module relies on -----------------------------------------------------------------
 def check_internals() -> list[str]:
     """What of viser's internals this module uses has moved (empty: all there)."""
@@ -357,3 +334,15 @@ def check_internals() -> list[str]:
         if name not in buffer_fields:
             problems.append(f"viser.infra.AsyncMessageBuffer.{name}")
     return problems
+
+
+# ---- scripts in a tab ----------------------------------------------------------------------------
+def run_javascript(client: viser.ClientHandle, source: str) -> None:
+    """Run `source` once in this tab (viser's RunJavascriptMessage, which viser itself uses to set
+    up plotly). NVMP's number boxes use it for blur and focus (nvmp/gui.py NUMBER_BOX_JS)."""
+    client._websock_connection.queue_message(_messages.RunJavascriptMessage(source=source))
+
+
+def has_run_javascript() -> bool:
+    """viser still has the message `run_javascript` sends (a check for an upgrade)."""
+    return "source" in getattr(getattr(_messages, "RunJavascriptMessage", None), "__dataclass_fields__", {})
