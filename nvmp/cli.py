@@ -1,13 +1,21 @@
 """The `nvmp` command line: a thin shell over the numerical core.
 
 Exit status: 0 on success, 1 when some rows could not be solved (fk) or are out of range
-(ik --strict), 2 on bad input (a clear one-line message on stderr).
+(ik --strict), 2 on bad input (a clear one-line message on stderr). When stdout is closed early
+(`nvmp analyze ... --json | head`) the command stops quietly with status 141, what a shell reports
+for a program ended by SIGPIPE: a pipeline under `set -o pipefail` sees it was cut short.
+
+`nvmp ik` prints CSV (row, the leg letters, out of range) that `nvmp fk` reads by its header, and
+`nvmp fk` prints CSV (row, the six DOFs, iterations, note) that `nvmp ik` reads: `nvmp ik poses.csv
+| nvmp fk -` gives the poses back (to about 1e-9: nine decimals).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -87,18 +95,26 @@ def _row(values: np.ndarray) -> str:
     return " ".join(f"{v:.6f}" for v in values)
 
 
-def _six_column_rows(args: argparse.Namespace) -> tuple[np.ndarray, str]:
-    """The CSV rows of six numbers `ik` and `fk` read (file or stdin), and where they came from."""
+def _six_column_rows(args: argparse.Namespace, names: list[str] | tuple[str, ...]) -> tuple[np.ndarray, str]:
+    """The CSV rows of six numbers `ik` and `fk` read (file or stdin), and where they came from.
+
+    A header row naming all six `names` picks those columns (what the other command prints).
+    """
     text, source = _read_text(args.file)
     try:
-        return parse_rows(text, 6, source), source
+        return parse_rows(text, 6, source, names=names), source
     except RowsError as exc:
         raise CliError(str(exc)) from exc
 
 
+def _csv_out() -> csv.writer:
+    """CSV rows on stdout; names with commas, quotes or newlines are quoted."""
+    return csv.writer(sys.stdout, lineterminator="\n")
+
+
 def cmd_ik(args: argparse.Namespace) -> int:
     platform = _platform(args)
-    poses, _ = _six_column_rows(args)
+    poses, _ = _six_column_rows(args, DOF_NAMES)
     report = platform.check(poses)
     rows = []
     for i in range(len(poses)):
@@ -114,10 +130,11 @@ def cmd_ik(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
-        print("row," + ",".join(platform.letters) + ",out of range")
+        # Nine decimals (a nanometre): `nvmp fk` reads this back to the poses within about 1e-9.
+        out = _csv_out()
+        out.writerow(["row", *platform.letters, "out of range"])
         for r in rows:
-            flags = "; ".join(r["violations"])
-            print(f"{r['row']}," + ",".join(f"{v:.6f}" for v in r["lengths"]) + f",{flags}")
+            out.writerow([r["row"], *(f"{v:.9f}" for v in r["lengths"]), "; ".join(r["violations"])])
     return 1 if args.strict and not all(r["legal"] for r in rows) else 0
 
 
@@ -133,7 +150,7 @@ def _violations(platform: Platform, report: object, i: int) -> list[str]:
 
 def cmd_fk(args: argparse.Namespace) -> int:
     platform = _platform(args)
-    lengths, source = _six_column_rows(args)
+    lengths, source = _six_column_rows(args, platform.letters)
     # Each row warm-starts from the previous solved pose: consecutive rows of a recording are
     # close together, so Newton needs 2-4 iterations instead of starting at neutral every time.
     guess = platform.neutral
@@ -153,13 +170,14 @@ def cmd_fk(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
-        print("row," + ",".join(DOF_NAMES) + ",iterations,note")
+        out = _csv_out()
+        out.writerow(["row", *DOF_NAMES, "iterations", "note"])
         for r in rows:
             if "error" in r:
-                print(f"{r['row']}," + "," * 6 + f",error: {r['error']}")
+                out.writerow([r["row"], *[""] * 6, "", f"error: {r['error']}"])
             else:
                 note = "" if r["legal"] else "legs out of range"
-                print(f"{r['row']}," + ",".join(f"{v:.9f}" for v in r["dofs"]) + f",{r['iterations']},{note}")
+                out.writerow([r["row"], *(f"{v:.9f}" for v in r["dofs"]), r["iterations"], note])
     failed = [r for r in rows if "error" in r]
     for r in failed:
         print(f"{source}: row {r['row']}: forward kinematics failed: {r['error']}", file=sys.stderr)
@@ -196,12 +214,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _port(text: str) -> int:
+    """A TCP/UDP port 1..65535 (argparse prints the error as one line, exit status 2)."""
     try:
         port = int(text)
     except ValueError:
         port = -1
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}")
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"not a port number (1..65535): {text!r}")
     return port
 
 
@@ -284,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, loopback only)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080); a busy port is an error")
+    p.add_argument("--port", type=_port, default=8080, help="port (default 8080); a busy port is an error")
     p.add_argument("--demo", action="store_true", help="start every new tab in the built-in demo motion")
     p.add_argument("--stats-file", type=Path, help="rewrite loop statistics (JSON) to this file every second")
     p.add_argument("--ride", metavar="FILE", help="ride offered to every tab (default: rides/daytona.ride)")
@@ -356,14 +375,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+BROKEN_PIPE_STATUS = 141  # 128 + SIGPIPE: what a shell reports for `yes | head`
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `nvmp` console script."""
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
     except (CliError, PlatformFileError) as exc:
         print(f"nvmp: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`nvmp analyze --json | head`): stop quietly. stdout is pointed at
+        # devnull so that the interpreter's final flush of what is left cannot raise again.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout without a file descriptor (captured in tests)
+            pass
+        return BROKEN_PIPE_STATUS
 
 
 if __name__ == "__main__":

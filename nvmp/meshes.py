@@ -764,9 +764,21 @@ def glb_scene_bytes(meshes: list[trimesh.Trimesh]) -> bytes:
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
+SLUG_MAX_BYTES = 64  # file systems allow 255 bytes per name; a short name leaves room for the path
+
+
 def slug(name: str) -> str:
-    """Directory name for a platform: lowercase, anything not alphanumeric becomes '_'."""
-    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_") or "platform"
+    """Directory name for a platform: lowercase, anything not alphanumeric becomes '_'.
+
+    At most SLUG_MAX_BYTES bytes of UTF-8: a longer one is cut and ends in '-' + 10 hex digits
+    of the name's SHA-256, so two long names that share their start still get different folders.
+    """
+    text = "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_") or "platform"
+    if len(text.encode("utf-8")) <= SLUG_MAX_BYTES:
+        return text
+    digest = hashlib.sha256(name.encode("utf-8", "surrogatepass")).hexdigest()[:10]
+    head = text.encode("utf-8")[: SLUG_MAX_BYTES - 11].decode("utf-8", "ignore")  # never half a character
+    return f"{head.rstrip('_')}-{digest}"
 
 
 def fingerprint(platform: Platform) -> str:

@@ -128,9 +128,11 @@ def add_convert_parser(subparsers: argparse._SubParsersAction, common_parent: ar
         "convert",
         parents=[common_parent],
         help="convert ride files between the Moog 16-bit binary format and CSV",
-        description="Convert a ride file. Formats follow the extensions (.csv is CSV, anything else the "
-        "16-bit binary format), overridable with --from/--to. Layout options describe the input's binary "
-        "layout; --to-... options the output's (default: the same as the input). Exit status 2 on bad input.",
+        description="Convert a ride file. Formats follow the extensions (.csv and .txt are CSV; .ride, .bin, "
+        ".moog and .dat the 16-bit binary format; an input of another extension is read as CSV if it is text, "
+        "else binary; an output of another extension is refused), overridable with --from/--to. Layout options "
+        "describe the input's binary layout; --to-... options the output's (default: the same as the input). "
+        "Exit status 2 on bad input.",
     )
     p.add_argument("input", metavar="IN")
     p.add_argument("output", metavar="OUT")
@@ -147,8 +149,12 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     from nvmp.platform import Platform
     from nvmp.platform_file import PlatformFileError
-    from nvmp.ride import Ride, RideError, read_ride, write_ride
+    from nvmp.ride import Ride, RideError, detect_format, known_suffixes, read_ride, write_ride
 
+    if args.to_format is None and detect_format(args.output) is None:  # refuse before reading anything
+        suffix = Path(args.output).suffix or "(none)"
+        _error(f"{args.output}: unknown output suffix {suffix!r}: use one of {known_suffixes()}, or --to csv|binary")
+        return 2
     try:
         platform = Platform.load(args.platform) if getattr(args, "platform", None) else Platform.default()
         layout_in = layout_from_args(platform, args)

@@ -85,7 +85,7 @@ def test_bad_input_exits_2(capsys, monkeypatch, tmp_path):
     code, _, err = run(capsys, "ik", str(tmp_path / "nope.csv"))
     assert code == 2 and "cannot read" in err
     code, _, err = run(capsys, "ik", stdin="1,2,3\n", monkeypatch=monkeypatch)
-    assert code == 2 and "<stdin>:1: expected 6 numbers, got 3" in err
+    assert code == 2 and "<stdin>: line 1: expected 6 numbers, got 3" in err
     code, _, err = run(capsys, "fk", stdin="1,2,3,4,5,nan\n", monkeypatch=monkeypatch)
     assert code == 2 and "NaN or infinity" in err
 
@@ -118,9 +118,12 @@ def test_parse_rows_accepts_separators_comments_and_header():
     [
         ("", "no rows"),
         ("a,b,c,d,e,f\n", "no rows"),
-        ("1,2,3,4,5,6\nx,2,3,4,5,6\n", "src:2: not a number"),
-        ("1,2,3,4,5,6,7\n", "src:1: expected 6 numbers, got 7"),
-        ("1,2,3,4,5,inf\n", "src:1: NaN or infinity"),
+        ("1,2,3,4,5,6\nx,2,3,4,5,6\n", "^src: line 2, column 1: not a number: 'x'$"),
+        ("1,2,3,4,5,6,7\n", "^src: line 1: expected 6 numbers, got 7$"),
+        ("1,2,3,4,5,inf\n", "^src: line 1, column 6: 'inf' is NaN or infinity$"),
+        # Before: a first row with a typo was taken for a header and skipped ("no rows"), naming no line.
+        ("0,0,abc,0.2286,0,0\n", "^src: line 1, column 3: not a number: 'abc'$"),
+        ("# c\n\n1 2 3 4 5 6\n1 2 3 4 5 6x\n", "^src: line 4, column 6: not a number: '6x'$"),
     ],
 )
 def test_parse_rows_errors_name_the_line(text, message):
@@ -177,3 +180,121 @@ def test_serve_network_options_are_checked(args, message):
         [sys.executable, "-m", "nvmp.cli", "serve", *args], capture_output=True, text=True, timeout=60
     )
     assert result.returncode == 2 and message in result.stderr
+
+
+# ---- issue 11: pipes, ports, closed stdout, unknown suffixes ---------------------------------
+NVMP = Path(sys.executable).with_name("nvmp")
+RIDES = Path(__file__).resolve().parent.parent / "rides"
+
+
+def legal_poses(seed: int, n: int = 25) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    poses = P.neutral + rng.uniform(-1, 1, (n, 6)) * np.array([0.08, 0.08, 0.1, 0.04, 0.06, 0.06])
+    assert all(P.is_legal(p) for p in poses)
+    return poses
+
+
+def test_ik_output_pipes_into_fk_and_back():
+    """`nvmp ik poses.csv | nvmp fk -` gives the poses back (before: 'expected 6 numbers, got 7')."""
+    poses = legal_poses(11)
+    text = "roll,pitch,yaw,heave,surge,sway\n" + "".join(",".join(repr(float(v)) for v in p) + "\n" for p in poses)
+    ik = subprocess.Popen([NVMP, "ik", "-"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    fk = subprocess.Popen([NVMP, "fk", "-"], stdin=ik.stdout, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ik.stdout.close()  # fk holds the read end
+    ik.stdin.write(text)
+    ik.stdin.close()
+    out, err = fk.communicate(timeout=120)
+    assert ik.wait(timeout=60) == 0 and fk.returncode == 0, err
+    lines = out.splitlines()
+    assert lines[0] == "row,roll,pitch,yaw,heave,surge,sway,iterations,note"
+    back = np.array([[float(v) for v in line.split(",")[1:7]] for line in lines[1:]])
+    assert back.shape == poses.shape
+    np.testing.assert_allclose(back, poses, rtol=0, atol=1e-6)
+    assert np.max(np.abs(back - poses)) < 5e-9  # nine decimals of leg length: a few nanometres / nanoradians
+    # ... and fk's output feeds ik: the same leg lengths again.
+    ik2 = subprocess.run([NVMP, "ik", "-"], input=out, capture_output=True, text=True, timeout=120)
+    assert ik2.returncode == 0, ik2.stderr
+    lengths = np.array([[float(v) for v in line.split(",")[1:7]] for line in ik2.stdout.splitlines()[1:]])
+    np.testing.assert_allclose(lengths, P.leg_lengths(poses), rtol=0, atol=1e-8)
+
+
+def test_ik_csv_quotes_leg_letters_that_need_it(capsys, monkeypatch, tmp_path):
+    import csv
+    import io
+
+    from nvmp.platforms import __file__ as platforms_init
+
+    toml = (Path(platforms_init).parent / "moog_6dof2000e.toml").read_text()
+    assert 'letters = ["A", "B",' in toml
+    path = tmp_path / "odd.toml"
+    path.write_text(toml.replace('letters = ["A", "B",', 'letters = ["A,1", "B \\"2\\"",'))
+    code, out, err = run(capsys, "ik", "--platform", str(path), stdin="0 0 0 0.2286 0 0\n", monkeypatch=monkeypatch)
+    assert code == 0, err
+    header, row = list(csv.reader(io.StringIO(out)))  # before: 'row,A,1,B "2",C,...': 10 fields over 8
+    assert header[:3] == ["row", "A,1", 'B "2"'] and len(header) == len(row) == 8
+    # ... and fk still finds its columns by those names.
+    code, out2, err = run(capsys, "fk", "--platform", str(path), stdin=out, monkeypatch=monkeypatch)
+    assert code == 0, err
+    assert [float(v) for v in out2.splitlines()[1].split(",")[1:7]] == pytest.approx(P.neutral, abs=1e-8)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--port", "99999"], ["--port", "0"], ["--port", "x"], ["--moog-port", "0"], ["--moog-port", "65536"],
+     ["--net-port", "70000"], ["--net-port", "-1"], ["--moog-output", "base:0"], ["--moog-output", "base:99999"]],
+)  # fmt: skip
+def test_every_port_option_is_1_to_65535(capsys, args):
+    # Before: --port 99999 reached the server and ended in an OverflowError traceback.
+    with pytest.raises(SystemExit) as done:
+        main(["serve", *args])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and err.strip().splitlines()[-1].endswith(
+        f"not a port number (1..65535): {args[1].rpartition(':')[2]!r}"
+    )
+
+
+def test_a_closed_stdout_ends_quietly_with_141():
+    # Before: "BrokenPipeError: [Errno 32] Broken pipe" traceback, status 1.
+    for argv in (["analyze", str(RIDES / "daytona.ride"), "--json"], ["platform", "--json"], ["ik", "-"]):
+        proc = subprocess.Popen(
+            [NVMP, *argv], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )  # fmt: skip
+        proc.stdout.close()  # the reader is gone before the command writes anything
+        _, err = proc.communicate(b"0 0 0 0.2286 0 0\n" * 20000, timeout=120)
+        assert proc.returncode == 141 and err == b"", (argv, err)
+
+
+def test_convert_refuses_unknown_suffixes_and_insane_input(capsys, tmp_path):
+    out = tmp_path / "out.xyz"
+    code, _, err = run(capsys, "convert", str(RIDES / "daytona.ride"), str(out))
+    assert code == 2 and not out.exists()  # before: 216,000 bytes of binary
+    assert err == (
+        f"nvmp: {out}: unknown output suffix '.xyz': use one of .csv, .txt (CSV); .ride, .bin, .moog, .dat (binary), "
+        "or --to csv|binary\n"
+    )
+    code, _, _ = run(capsys, "convert", str(RIDES / "daytona.ride"), str(out), "--to", "csv")
+    assert code == 0 and out.read_text().startswith("# title: daytona\n# rate_hz: 60.0\ntime,roll,")
+    # Before: a '# rate_hz: 1e-320' ride converted into a CSV of 'inf' times that nvmp could not read.
+    tiny = tmp_path / "tiny.csv"
+    tiny.write_text("# rate_hz: 1e-320\nroll,pitch,yaw,heave,surge,sway\n0,0,0,0.2286,0,0\n0,0,0,0.2286,0,0\n")
+    code, _, err = run(capsys, "convert", str(tiny), str(tmp_path / "back.csv"))
+    assert code == 2 and not (tmp_path / "back.csv").exists()
+    assert err == f"nvmp: {tiny}: line 1: rate_hz '1e-320' is not a number from 0.001 to 1e+06 Hz\n"
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "message"),
+    [
+        ("t.csv", "time,roll,pitch,yaw,heave,surge,sway\n0,0,0,0,0.2286,0,0\n1e308,0,0,0,0.2286,0,0\n",
+         "lines 2-3, column 1 (time): 2 frames from 0.0 to 1e+308 s are 1e-308 Hz"),
+        ("r.csv", "# rate_hz: 1e-320\nroll,pitch,yaw,heave,surge,sway\n0,0,0,0.2286,0,0\n",
+         "line 1: rate_hz '1e-320' is not a number"),
+        ("junk.txt", "hello world\n", "line 1: the header row has no 'roll' column"),
+    ],
+)  # fmt: skip
+def test_analyze_refuses_insane_rides_in_one_line(capsys, tmp_path, name, text, message):
+    # Before: OverflowError traceback (t.csv, r.csv); junk.txt was analyzed as one binary frame.
+    path = tmp_path / name
+    path.write_text(text)
+    code, out, err = run(capsys, "analyze", str(path))
+    assert code == 2 and out == "" and err.startswith(f"nvmp: {path}: {message}") and err.count("\n") == 1

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nvmp import Platform
 from nvmp import meshes as nm
@@ -327,3 +329,28 @@ def test_moving_groups_hold_their_members_with_their_own_materials():
         tree = json.loads(data[20 : 20 + int.from_bytes(data[12:16], "little")])
         assert len(tree["materials"]) == len(members)
         assert sorted(p["material"] for m in tree["meshes"] for p in m["primitives"]) == list(range(len(members)))
+
+
+# ---- issue 11: a platform name of any length gives a usable folder name -------------------------
+def test_slug_of_a_long_name_is_short_and_unique(tmp_path):
+    from nvmp.meshes import SLUG_MAX_BYTES, slug
+
+    assert slug("Moog 6DOF2000E") == "moog_6dof2000e"  # short names unchanged (the shipped meshes/ folder)
+    long_a, long_b = "Platform " + "x" * 300 + " A", "Platform " + "x" * 300 + " B"
+    a, b = slug(long_a), slug(long_b)
+    # Before: 312 bytes, over the 255-byte limit of a file name ("File name too long" in nvmp meshes).
+    assert len(a.encode()) == SLUG_MAX_BYTES == 64 and a != b and a[:53] == b[:53] == "platform_" + "x" * 44
+    assert a == slug(long_a) and a.rsplit("-", 1)[1].isalnum() and len(a.rsplit("-", 1)[1]) == 10
+    wide = slug("é" * 200)  # two bytes a character: never cut inside one
+    assert len(wide.encode()) <= SLUG_MAX_BYTES and wide.startswith("é" * 26)
+    (tmp_path / a).mkdir()  # a real file system takes it
+    (tmp_path / wide).mkdir()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=400))
+def test_slug_is_always_a_short_safe_name(name):
+    from nvmp.meshes import SLUG_MAX_BYTES, slug
+
+    s = slug(name)
+    assert 0 < len(s.encode("utf-8")) <= SLUG_MAX_BYTES and "/" not in s and s not in (".", "..")
