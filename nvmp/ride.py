@@ -685,8 +685,8 @@ def _rate_from_time(
     if not _sane_rate(rate):
         raise RideError(
             source,
-            f"column {number} (time): {len(time)} frames from {first!r} to {last!r} s are {rate:.6g} Hz, "
-            f"not {_RATE_RANGE}",
+            f"lines {linenos[0]}-{linenos[-1]}, column {number} (time): {len(time)} frames from {first!r} to "
+            f"{last!r} s are {rate:.6g} Hz, not {_RATE_RANGE}",
         )
     with np.errstate(over="ignore", invalid="ignore"):
         off = ~(np.abs(np.diff(time) - mean) <= _RATE_TOLERANCE * mean)

@@ -622,8 +622,8 @@ HEAD = "time,roll,pitch,yaw,heave,surge,sway\n"
     ("text", "message"),
     [
         # 2 frames 1e308 s apart: 1e-308 Hz, and the duration 2e308 s overflowed (OverflowError in analyze).
-        (HEAD + "0,0,0,0,0.2286,0,0\n1e308,0,0,0,0.2286,0,0\n", "column 1 (time): 2 frames from 0.0 to 1e+308 s are "
-         "1e-308 Hz, not a number from 0.001 to 1e+06 Hz"),
+        (HEAD + "0,0,0,0,0.2286,0,0\n1e308,0,0,0,0.2286,0,0\n", "lines 2-3, column 1 (time): 2 frames from 0.0 "
+         "to 1e+308 s are 1e-308 Hz, not a number from 0.001 to 1e+06 Hz"),
         (HEAD + "0,0,0,0,0.2286,0,0\n1e-7,0,0,0,0.2286,0,0\n", "are 1e+07 Hz, not a number from 0.001 to 1e+06 Hz"),
         ("# rate_hz: 1e-320\nroll,pitch,yaw,heave,surge,sway\n0,0,0,0.2286,0,0\n",
          "line 1: rate_hz '1e-320' is not a number from 0.001 to 1e+06 Hz"),
