@@ -4,18 +4,21 @@ Every simulation frame the session's displayed pose (what the platform did, afte
 scaling) is appended to a CSV file in NVMP's ride CSV layout (time, roll, pitch, yaw, heave,
 surge, sway). Rows are written to the operating system at least every `FLUSH_S` seconds, so a
 crash of NVMP loses at most that much; stopping fsyncs the file. Each recording gets a fresh,
-unique file name (session id, time stamp, exclusive create), so tabs never collide.
+unique file name (session id, time stamp, exclusive create), so tabs never collide. Rows go
+through the csv module and the title through `ride.title_comment` (a JSON string literal unless
+plain one-line text), so no title can add lines and every recording reads back with `read_ride`.
 """
 
 from __future__ import annotations
 
+import csv
 import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from nvmp.dofs import DOF_NAMES
+from nvmp.ride import CSV_COLUMNS, title_comment
 
 FLUSH_S = 0.5
 
@@ -40,10 +43,11 @@ class Recorder:
         self.path = path
         self.rate_hz = rate_hz
         self.frames = 0
-        self._rows: list[str] = []
+        self._rows: list[list[str | float]] = []
         self._last_flush = time.monotonic()
-        self._file.write(f"# title: {title or path.stem}\n# rate_hz: {rate_hz:g}\n")
-        self._file.write("time," + ",".join(DOF_NAMES) + "\n")
+        self._writer = csv.writer(self._file, lineterminator="\n")
+        self._file.write(title_comment(title or path.stem) + f"# rate_hz: {float(rate_hz)!r}\n")
+        self._writer.writerow(CSV_COLUMNS)
         self._file.flush()
 
     @property
@@ -52,7 +56,7 @@ class Recorder:
 
     def add(self, dofs: np.ndarray) -> None:
         t = self.frames / self.rate_hz
-        self._rows.append(f"{t:.6f}," + ",".join(repr(float(v)) for v in dofs) + "\n")
+        self._rows.append([f"{t:.6f}", *(float(v) for v in dofs)])  # floats: the csv module writes repr
         self.frames += 1
         now = time.monotonic()
         if now - self._last_flush >= FLUSH_S:
@@ -60,7 +64,7 @@ class Recorder:
 
     def flush(self, now: float | None = None) -> None:
         if self._rows:
-            self._file.write("".join(self._rows))
+            self._writer.writerows(self._rows)
             self._rows.clear()
         self._file.flush()
         self._last_flush = time.monotonic() if now is None else now
