@@ -21,6 +21,8 @@ from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from nvmp.heap import give_back_memory, keep_large_blocks_separate
+
 PER_TAB = 1  # jobs a tab may have waiting or running
 QUEUED_PER_WORKER = 4  # jobs of all tabs together per worker, beyond which new ones are refused
 
@@ -33,11 +35,21 @@ def default_workers() -> int:
 WORKER_NICE = 10  # the workers yield the cores to the 60 Hz loop, the browsers and viser
 
 
-def _lower_priority() -> None:
+def _worker_started() -> None:
+    keep_large_blocks_separate()
     try:
         os.nice(WORKER_NICE)
     except OSError:
         pass
+
+
+def _job(fn: Callable, args: tuple) -> object:
+    """Run in a worker: the job, then its freed memory back to the system (a decoded 32 MB
+    ride peaks at a few hundred MB in the worker; without this the worker kept that RSS)."""
+    try:
+        return fn(*args)
+    finally:
+        give_back_memory()
 
 
 class BusyError(Exception):
@@ -62,7 +74,7 @@ class JobPool:
     def _start(self) -> ProcessPoolExecutor:
         if self._executor is None:
             self._executor = ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_lower_priority
+                self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_started
             )
         return self._executor
 
@@ -90,7 +102,7 @@ class JobPool:
             generation = self._generation
         try:
             with self._lock:
-                future = self._start().submit(fn, *args)
+                future = self._start().submit(_job, fn, args)
         except (BrokenProcessPool, RuntimeError) as exc:
             self._restart(generation, exc)
             self._finish(owner, done, None, exc)

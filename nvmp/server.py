@@ -27,11 +27,12 @@ import numpy as np
 import viser
 
 from nvmp.gui import CAMERA_HOME, TraineePanel
+from nvmp.heap import give_back_memory, keep_large_blocks_separate
 from nvmp.jobs import JobPool
 from nvmp.joystick import JoystickService, pygame_backend
 from nvmp.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.meshes import load_or_build, slug
-from nvmp.moog_base import ENGAGE_DELAY
+from nvmp.moog_base import ENGAGE_DELAY, WATCHDOG_S
 from nvmp.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
 from nvmp.platform import Platform
 from nvmp.playback import Playback
@@ -39,7 +40,7 @@ from nvmp.plot_panel import ChartBudget
 from nvmp.ride import Ride
 from nvmp.scene import PlatformScene
 from nvmp.session import Session, Simulation
-from nvmp.viser_adapter import FrameSender, connection_done, give_back_memory, install_inbound_limits, message_buffer
+from nvmp.viser_adapter import FrameSender, connection_done, install_inbound_limits, message_buffer
 
 RATE_HZ = 60.0
 STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
@@ -152,6 +153,7 @@ class App:
         moog_port: int | None = None,
         moog_revision: str = "E11",
         engage_delay: float = ENGAGE_DELAY,
+        moog_watchdog: float = WATCHDOG_S,
         net_port: int | None = None,
         moog_output: tuple[str, int] | None = None,
         operator_token: str | None = None,
@@ -174,6 +176,7 @@ class App:
         self._stop = threading.Event()
         self._sender = FrameSender()
         self._started = time.perf_counter()
+        keep_large_blocks_separate()  # a closed tab's big ride goes back to the system when freed
         self.jobs = JobPool()  # PNG/CSV exports and ride decoding, off this process's GIL
         install_inbound_limits()  # one tab's message flood slows that tab alone
         self.server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
@@ -200,7 +203,12 @@ class App:
         try:
             if moog_port is not None:
                 self.network.moog_base = MoogBaseService(
-                    platform, net_host, moog_port, revision=moog_revision, engage_delay=engage_delay
+                    platform,
+                    net_host,
+                    moog_port,
+                    revision=moog_revision,
+                    engage_delay=engage_delay,
+                    watchdog_s=moog_watchdog,
                 )
             if net_port is not None:
                 self.network.frames = FrameInputService(platform, net_host, net_port)
