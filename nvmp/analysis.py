@@ -120,6 +120,12 @@ class RideAnalysis:
     cycle_budget: int = CYCLE_BUDGET
     methods: tuple[str, ...] = METHODS
     leg_letters: tuple[str, ...] = ("A", "B", "C", "D", "E", "F")
+    # With dynamics_pose "heuristic"/"exact", the same figures on the clamped input before scaling
+    # (the ride itself): the difference is what the scaling's frame-to-frame jumps add. None otherwise.
+    input_leg_force_range: tuple[float, float] | None = None  # N, min and max over all legs
+    input_force_limit_frames: int | None = None
+    input_head_specific_force_max_g: float | None = None
+    input_head_acceleration_max: float | None = None
 
     @property
     def violated_fraction(self) -> float:
@@ -209,7 +215,11 @@ def analyze(
     # accumulators reduce each chunk to the same figures as over the whole ride at once.
     env = _EnvelopeSummary(platform, rate_hz)
     dyn = _DynamicsSummary(platform, rate_hz)
+    # On the scaled pose, the same figures of the clamped input too: the report tells which come
+    # from the scaling's frame-to-frame jumps and which from the ride itself.
+    dyn_input = _DynamicsSummary(platform, rate_hz) if dynamics_on == "scaled" else None
     shown_tail = np.empty((0, 6))  # the last (up to) two shown poses before this chunk
+    input_tail = np.empty((0, 6))
 
     lo_leg, hi_leg = leg_bounds(platform)
     violated = excess = clamped = cycles_max = cycles_sum = 0
@@ -225,8 +235,17 @@ def analyze(
         results = {m: scale(platform, ahead, m, mlimit=mlimit, cycle_budget=cycle_budget) for m in methods}
         results = {m: _head_of(r, size) for m, r in results.items()}
         first = results[methods[0]]
-        shown_ahead = results[shown_method].ahead_dofs if dynamics_on == "scaled" else clamp_dofs(platform, ahead)
-        dyn.add(np.concatenate([shown_tail, shown_ahead]), start - len(shown_tail), start, stop)
+        clamped_ahead = clamp_dofs(platform, ahead)
+        shown_ahead = results[shown_method].ahead_dofs if dynamics_on == "scaled" else clamped_ahead
+        window = np.concatenate([shown_tail, shown_ahead])
+        solved = dyn.add(window, start - len(shown_tail), start, stop)
+        if dyn_input is not None:
+            input_window = np.concatenate([input_tail, clamped_ahead])
+            if np.array_equal(input_window, window):  # nothing scaled near this chunk: the same dynamics
+                dyn_input.add_solved(*solved, start)
+            else:
+                dyn_input.add(input_window, start - len(input_tail), start, stop)
+            input_tail = np.concatenate([input_tail, clamped_ahead[:size]])[-2:]
         shown_tail = np.concatenate([shown_tail, shown_ahead[:size]])[-2:]
         env.add(ride[max(0, start - 2) : stop], max(0, start - 2), start)
         idx = np.flatnonzero(first.violated)
@@ -261,6 +280,13 @@ def analyze(
     keep_e = (mean(kept_e) if violated else 1.0) if exact else None
     env = env.result() if n else _envelope(platform, ride, rate_hz)
     dyn = dyn.result() if n else _dynamics_summary(platform, ride, rate_hz)
+    if dyn_input is not None and n:
+        d = dyn_input.result()
+        forces = [v for v in (*d["leg_force_min"], *d["leg_force_max"]) if v is not None]
+        dyn["input_leg_force_range"] = (min(forces), max(forces)) if forces else None
+        dyn["input_force_limit_frames"] = d["force_limit_frames"]
+        dyn["input_head_specific_force_max_g"] = d["head_specific_force_max_g"]
+        dyn["input_head_acceleration_max"] = d["head_acceleration_max"]
     return RideAnalysis(
         title=title,
         frames=n,
@@ -386,7 +412,7 @@ class _DynamicsSummary:
         self.axis_max = np.full(3, -np.inf)
         self.limits = (0.0, 0.0)
 
-    def add(self, window: np.ndarray, window_start: int, start: int, stop: int) -> None:
+    def add(self, window: np.ndarray, window_start: int, start: int, stop: int) -> tuple:
         """Frames start..stop-1 of `window` (row 0 is frame `window_start`; up to 2 more frames either side).
 
         The central differences of a frame use only its neighbours, and the ride's first and last
@@ -396,6 +422,11 @@ class _DynamicsSummary:
         rates, accels = sampled_rates(window, self.rate_hz)
         rows = slice(start - window_start, stop - window_start)
         legs, head = solve_dynamics(self.platform, window[rows], rates[rows], accels[rows])
+        self.add_solved(legs, head, start)
+        return legs, head
+
+    def add_solved(self, legs: object, head: object, start: int) -> None:
+        """The solved dynamics of frames start.. (from `add`, here or of another summary)."""
         self.limits = (legs.force_min, legs.force_max)
         over = legs.over_limit
         any_over = over.any(axis=1)

@@ -36,7 +36,10 @@ fault there; frame numbers count from 0, time = frame / rate). Last the dynamics
 the moving platform with massless legs, masses from the platform file's [dynamics] table): each
 leg's largest and smallest axial force (+ pushes the platform away from the base), the frames
 beyond the actuator force limits, and at the rider's head the specific force (what the rider
-feels: 1 g up at rest) and the acceleration; on the scaled pose NVMP displays (--dynamics-on)."""
+feels: 1 g up at rest) and the acceleration; on the scaled pose NVMP displays (--dynamics-on).
+Scaling changes the pose in steps between frames, and those jumps, differentiated, can give far
+larger forces and g than the ride itself: the report then also gives the figures of the clamped
+input before scaling (the ride itself) and says which is which."""
 
 ANALYZE_EPILOG = """\
 A ride that cannot be read gets one line "nvmp: FILE: problem" on stderr; the other rides are
@@ -452,7 +455,35 @@ def dynamics_details(a: RideAnalysis) -> list[str]:
         f"    acceleration max {peak:.2f} m/s^2 ({peak / STANDARD_GRAVITY:.2f} g) at frame {frame} "
         f"(t {_when(frame / a.rate_hz)})"
     )
+    out.extend(scaling_note(a))
     return out
+
+
+def scaling_note(a: RideAnalysis) -> list[str]:
+    """Which of the scaled pose's dynamics figures come from the scaling's jumps, which from the ride itself."""
+    if a.input_leg_force_range is None or a.head_specific_force_max_g is None:
+        return []
+    lo, hi = a.input_leg_force_range
+    ride = [
+        f"leg forces {lo:+,.0f} .. {hi:+,.0f} N, {a.input_force_limit_frames:,} frames beyond the limits,",
+        f"rider head at most {a.input_head_specific_force_max_g:.2f} g, acceleration max "
+        f"{a.input_head_acceleration_max:.2f} m/s^2",
+    ]
+    scaled = max(max(abs(v) for v in (*a.leg_force_min, *a.leg_force_max) if v is not None), 1.0)
+    if scaled <= 1.1 * max(abs(lo), abs(hi), 1.0) and a.head_specific_force_max_g <= 1.1 * max(
+        a.input_head_specific_force_max_g, 1.0
+    ):
+        return ["  the ride itself (clamped input, before scaling) gives much the same:", *(f"    {r}" for r in ride)]
+    how = (
+        f"the heuristic's cycle count changes in whole {100 * a.mlimit:g} % steps"
+        if a.dynamics_pose == "heuristic"
+        else "the exact method's factor changes"
+    )
+    return [
+        f"  these forces and g come from the scaling's frame-to-frame jumps ({how}), not the ride;",
+        f"    the ride itself (clamped input, before scaling, --dynamics-on input): {ride[0]}",
+        f"    {ride[1]}",
+    ]
 
 
 def _when(seconds: float) -> str:

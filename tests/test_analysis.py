@@ -649,3 +649,48 @@ def test_chunking_never_changes_a_figure(frames, chunk, seed):
     rng = np.random.default_rng(seed)
     ride = rough_ride(frames, seed) if frames > 2 else P.neutral + rng.normal(0, 0.1, (frames, 6))
     assert_same(analyze(P, ride, 60.0, chunk=chunk).to_dict(), analyze(P, ride, 60.0, chunk=frames).to_dict())
+
+
+# ---- the report says which dynamics figures come from the scaling's jumps (issue 11, item 12) ----
+def test_report_tells_scaling_jumps_from_the_ride_itself(capsys):
+    from pathlib import Path
+
+    ride = str(Path(__file__).resolve().parent.parent / "rides" / "smooth_vehicle.ride")
+    scaled = analyze_cli_json(capsys, ride)
+    unscaled = analyze_cli_json(capsys, ride, "--dynamics-on", "input")
+    # The scaled pose: tens of kN and > 10 g from the heuristic's frame-to-frame jumps ...
+    assert max(scaled["leg_force_max"].values()) > 50_000 and scaled["head_specific_force_max_g"] > 13
+    # ... the ride itself (clamped, before scaling): a few kN and about 1 g; the scaled analysis reports both.
+    lo, hi = scaled["input_leg_force_range"]
+    assert (lo, hi) == (min(unscaled["leg_force_min"].values()), max(unscaled["leg_force_max"].values()))
+    assert -3_900 < lo < -3_700 and 7_300 < hi < 7_400 and scaled["input_force_limit_frames"] == 0
+    assert scaled["input_head_specific_force_max_g"] == unscaled["head_specific_force_max_g"]
+    assert 1.0 < scaled["input_head_specific_force_max_g"] < 1.05
+    assert unscaled["input_leg_force_range"] is None
+    code, out, _ = run(capsys, ride, with_json=False)
+    assert code == 0
+    assert (
+        "  these forces and g come from the scaling's frame-to-frame jumps (the heuristic's cycle count changes "
+        "in whole 1 % steps), not the ride;\n"
+        "    the ride itself (clamped input, before scaling, --dynamics-on input): leg forces -3,801 .. +7,338 N, "
+        "0 frames beyond the limits,\n"
+        "    rider head at most 1.02 g, acceleration max 0.88 m/s^2"
+    ) in out
+    code, out, _ = run(capsys, ride, "--dynamics-on", "input", with_json=False)
+    assert "scaling's frame-to-frame jumps" not in out and "the ride itself" not in out
+
+
+def test_a_legal_ride_says_the_scaling_changes_nothing(capsys, tmp_path):
+    from nvmp import ride as ride_mod
+
+    path = tmp_path / "gentle.csv"
+    ride_mod.write_ride(path, ride_mod.Ride(legal_ride(), 60.0, "gentle"), P)
+    code, out, _ = run(capsys, str(path), with_json=False)
+    assert code == 0 and "  the ride itself (clamped input, before scaling) gives much the same:\n" in out
+
+
+def analyze_cli_json(capsys, *argv):
+    code, out, _ = run(capsys, *argv, "--json")
+    assert code == 0
+    (d,) = json.loads(out)
+    return d
