@@ -412,7 +412,8 @@ class App:
         self._thread.join(timeout=2)
         for view in self.views:  # nothing a trainee recorded is lost on shutdown: first of all
             if view.session.recorder is not None:
-                view.session.stop_recording()
+                recorder = view.session.stop_recording()
+                print(f"nvmp: recording completed: {recorder.path} ({recorder.frames} frames)", file=sys.stderr)
         try:
             self.network.close(park_timeout)  # parks an engaged motion base first (a second Ctrl+C cuts it short)
             if self.joystick is not None:

@@ -54,6 +54,7 @@ class RawTab:
         self.decode = decode
         self.frames = 0
         self.notifications: list[str] = []
+        self.controls: dict[str, str] = {}  # GUI label -> uuid (decode=True)
         self._zstd = zstandard.ZstdDecompressor()
         self.send(CAMERA)
         self.thread = threading.Thread(target=self._drain, daemon=True)
@@ -75,9 +76,18 @@ class RawTab:
         clen = int.from_bytes(data[8:16], "little")
         window = msgspec.msgpack.decode(self._zstd.decompress(data[16 : 16 + clen], max_output_size=ulen))
         for m in window.get("messages", []):
+            props = m.get("props")
+            if str(m.get("type", "")).startswith("Gui") and "uuid" in m and isinstance(props, dict):
+                if props.get("label"):
+                    self.controls.setdefault(str(props["label"]), m["uuid"])
             if m.get("type") == "NotificationShowMessage":
                 props = m.get("props", {})
                 self.notifications.append(f"{props.get('title')}: {props.get('body')}")
+
+    def set(self, label: str, value: object) -> None:
+        """Set a control (found by its label) as a browser would; a button: value True."""
+        uid = wait_for(lambda: self.controls.get(label), what=f"the control {label!r}")
+        self.send({"type": "GuiUpdateMessage", "uuid": uid, "updates": {"value": value}})
 
     def close(self) -> None:
         self.ws.close()

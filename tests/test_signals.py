@@ -1,0 +1,93 @@
+"""Every signal that ends `nvmp serve` takes the Ctrl+C path: recordings complete, base parked."""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import RawTab, free_port, wait_for
+from moog_test_peer import IDLE, NEW_POSITION, PARK, FakeBase
+
+ROOT = Path(__file__).resolve().parent.parent
+NVMP = Path(sys.executable).with_name("nvmp")
+
+
+def serve(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
+    port = free_port()
+    # The default joystick support is on: SDL used to swallow SIGTERM.
+    cmd = [str(NVMP), "serve", "--port", str(port), "--demo", "--recordings", str(tmp_path), *extra]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    wait_for(lambda: _listening(port) or proc.poll() is not None, timeout=60, what="the server to listen")
+    assert proc.poll() is None, proc.communicate()
+    return proc, port
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def stop(proc: subprocess.Popen, signum: int) -> tuple[float, str]:
+    start = time.monotonic()
+    proc.send_signal(signum)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        raise AssertionError(f"still running 30 s after {signal.Signals(signum).name}: {err[-2000:]}") from None
+    return time.monotonic() - start, err
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=lambda s: s.name)
+def test_a_signal_completes_every_recording_and_exits_quickly(tmp_path, signum):
+    proc, port = serve(tmp_path)
+    tab = RawTab(port, decode=True)
+    try:
+        tab.set("Start recording", True)
+        wait_for(lambda: list(tmp_path.glob("nvmp-*.csv")), what="the recording file")
+        time.sleep(2.0)  # 120 frames, some of them not yet written out (flushed every 0.5 s)
+        seconds, err = stop(proc, signum)
+    finally:
+        tab.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert seconds < 10
+    (path,) = tmp_path.glob("nvmp-*.csv")
+    frames = int(re.search(r"recording completed: .*\((\d+) frames\)", err).group(1))
+    lines = path.read_text().splitlines()
+    rows = list(csv.reader(line for line in lines if not line.startswith("#")))[1:]
+    assert frames >= 100 and len(rows) == frames  # every frame recorded is in the file
+    assert all(len(r) == 7 for r in rows)
+
+
+def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    host, udp = fake.address
+    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", "t0ken-for-tests")
+    tab = RawTab(port, decode=True)
+    try:
+        tab.set("Operator token", "t0ken-for-tests")
+        time.sleep(0.3)
+        tab.set("Arm: send this platform to the motion base", True)
+        wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
+        sent = time.perf_counter()
+        seconds, err = stop(proc, signal.SIGTERM)
+        words = [w for w, _ in fake.received()]
+        parks = [t for t, (w, _) in zip(fake.times, fake.received(), strict=False) if w == PARK and t >= sent]
+    finally:
+        tab.close()
+        fake.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert parks and parks[0] - sent < 1.0  # the first PARK left at once
+    assert fake.state == IDLE and words[-1] == PARK  # parked, and nothing after the PARKs
+    assert seconds < 10
