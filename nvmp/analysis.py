@@ -32,6 +32,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -241,10 +242,7 @@ def analyze(
         solved = dyn.add(window, start - len(shown_tail), start, stop)
         if dyn_input is not None:
             input_window = np.concatenate([input_tail, clamped_ahead])
-            if np.array_equal(input_window, window):  # nothing scaled near this chunk: the same dynamics
-                dyn_input.add_solved(*solved, start)
-            else:
-                dyn_input.add(input_window, start - len(input_tail), start, stop)
+            dyn_input.add_where_changed(input_window, window, solved, start - len(input_tail), start, stop)
             input_tail = np.concatenate([input_tail, clamped_ahead[:size]])[-2:]
         shown_tail = np.concatenate([shown_tail, shown_ahead[:size]])[-2:]
         env.add(ride[max(0, start - 2) : stop], max(0, start - 2), start)
@@ -424,6 +422,37 @@ class _DynamicsSummary:
         legs, head = solve_dynamics(self.platform, window[rows], rates[rows], accels[rows])
         self.add_solved(legs, head, start)
         return legs, head
+
+    def add_where_changed(
+        self, window: np.ndarray, other: np.ndarray, solved: tuple, window_start: int, start: int, stop: int
+    ) -> None:
+        """`add(window, ...)`, solving only the frames near where `window` differs from `other`.
+
+        `solved` is `other`'s (legs, head) for the same frames. A frame's rates depend on the
+        frames up to two away (one in the middle of the ride, two at its ends), so a frame farther
+        than that from every difference has `other`'s dynamics exactly: copied, not solved again.
+        """
+        legs, head = solved
+        rows = slice(start - window_start, stop - window_start)
+        differ = (window != other).any(axis=1)
+        near = differ.copy()
+        for k in (1, 2):
+            near[k:] |= differ[:-k]
+            near[:-k] |= differ[k:]
+        pick = np.flatnonzero(near[rows])
+        if pick.size:
+            rates, accels = sampled_rates(window, self.rate_hz)
+            at = pick + rows.start
+            part_legs, part_head = solve_dynamics(self.platform, window[at], rates[at], accels[at])
+            forces, over, singular = legs.forces.copy(), legs.over_limit.copy(), legs.singular.copy()
+            specific, accel = head.specific_force_rider.copy(), head.acceleration.copy()
+            forces[pick], over[pick], singular[pick] = part_legs.forces, part_legs.over_limit, part_legs.singular
+            specific[pick], accel[pick] = part_head.specific_force_rider, part_head.acceleration
+            legs = SimpleNamespace(
+                forces=forces, over_limit=over, singular=singular, force_min=legs.force_min, force_max=legs.force_max
+            )
+            head = SimpleNamespace(specific_force_rider=specific, acceleration=accel)
+        self.add_solved(legs, head, start)
 
     def add_solved(self, legs: object, head: object, start: int) -> None:
         """The solved dynamics of frames start.. (from `add`, here or of another summary)."""

@@ -641,6 +641,13 @@ def test_chunked_analysis_equals_the_whole_ride(frames, chunk, dynamics_on):
         else:
             assert got == value, key
     assert whole.violated > 0 and whole.force_limit_frames > 0 and sum(whole.velocity_exceed_frames) > 0
+    if dynamics_on == "scaled":  # the ride's own figures (solved only near scaled frames) = the input analysis
+        own = analyze(P, ride, 60.0, "r", chunk=frames, dynamics_on="input")
+        lo, hi = min(own.leg_force_min), max(own.leg_force_max)
+        assert parts.input_leg_force_range == pytest.approx((lo, hi), rel=1e-12)
+        assert parts.input_force_limit_frames == own.force_limit_frames
+        assert parts.input_head_specific_force_max_g == pytest.approx(own.head_specific_force_max_g, rel=1e-12)
+        assert parts.input_head_acceleration_max == pytest.approx(own.head_acceleration_max, rel=1e-12)
 
 
 @settings(max_examples=30, deadline=None)
