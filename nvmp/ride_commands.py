@@ -48,7 +48,9 @@ still analyzed and reported, and the exit status is then 2 (0 when every ride wa
 binary ride layout (see nvmp/ride.py): 16-bit counts per DOF, --byte-order big|little,
 --channel-order moog (roll, pitch, heave, surge, yaw, sway) or paper (roll, pitch, yaw, heave,
 surge, sway), --header none or nvmp (NVMP's own header with rate and title), --rate for files
-without a header (and CSV files without a time column). Files ending in .csv are read as CSV."""
+without a header (and CSV files without a time column). Files ending in .csv or .txt are read as
+CSV, .ride, .bin, .moog and .dat as binary, any other as CSV if it is text, else binary. Rides at a
+rate outside 0.001 Hz .. 1 MHz or with a DOF beyond +-1e6 are refused (docs/ride-files.md)."""
 
 
 def add_analyze_parser(subparsers: argparse._SubParsersAction, common_parent: argparse.ArgumentParser) -> None:
