@@ -99,17 +99,16 @@ Mouse: drag to orbit, right-drag to pan, wheel to zoom.
 # viser's slider carries a number box that sends every keystroke (typing -0.25 sent 0 for "-0"
 # and the browser re-rendered it as "0"; typing 0.4066 in heave sent 0 first, clamped to 0.0506).
 # Here each value is a form holding a slider (its thumb acts live; its own box is hidden by
-# NUMBER_BOX_CSS), a text box whose keystrokes are only stored, and a hidden "focus" button.
-# NUMBER_BOX_JS makes blur submit the form and Enter blur the box, and clicks the focus button on
-# focus, so the server knows a box has focus before anything is typed in it. viser's client sends
-# a panel's messages through one 50 ms throttle that keeps only the latest, so the script waits
-# 100 ms before blurring (Enter) and 60 ms before submitting (blur): the last keystroke goes first.
-NUMBER_BOX_CSS = (
-    "<style>"
-    "form .mantine-Slider-root + .mantine-NumberInput-root{display:none}"
-    "form:has(.mantine-Slider-root) div:has(> .mantine-Button-root){display:none}"
-    "</style>"
-)
+# NUMBER_BOX_CSS) and a text box whose keystrokes are only stored. NUMBER_BOX_JS makes blur submit
+# the form and Enter blur the box, and marks focus: it appends a space to the box's text, so the
+# server sees the box as being edited before anything is typed in it (FOCUS_MARK).
+# viser's client sends a panel's messages through one 50 ms throttle that keeps only the latest:
+# the script waits 100 ms before blurring (Enter) and 60 ms before submitting (blur), so the last
+# keystroke goes first; the mark also makes the form "dirty" at focus, so viser's dirty message
+# (sent with a form's first change) cannot replace the first keystroke. A submit lost anyway (the
+# next box's first keystroke within 50 ms) is made up for: acting on any other control applies it.
+FOCUS_MARK = " "
+NUMBER_BOX_CSS = "<style>form .mantine-Slider-root + .mantine-NumberInput-root{display:none}</style>"
 NUMBER_BOX_JS = """
 if (!window.__nvmpNumberBoxes) {
   window.__nvmpNumberBoxes = true;
@@ -122,10 +121,17 @@ if (!window.__nvmpNumberBoxes) {
       setTimeout(() => el.blur(), 100);
     }
   }, true);
+  // The mark goes in after what the focus itself does (a click's caret, a select-all) and keeps it.
   document.addEventListener("focusin", (e) => {
     if (!ours(e.target)) return;
-    const mark = e.target.form.querySelector("button.mantine-Button-root");
-    if (mark) mark.click();
+    const el = e.target;
+    setTimeout(() => {
+      if (document.activeElement !== el || el.value.endsWith(" ")) return;
+      const a = el.selectionStart, b = el.selectionEnd;
+      Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set.call(el, el.value + " ");
+      el.dispatchEvent(new Event("input", { bubbles: true }));
+      try { el.setSelectionRange(a, b); } catch (err) {}
+    }, 0);
   }, true);
   document.addEventListener("focusout", (e) => {
     if (!ours(e.target)) return;
@@ -164,9 +170,9 @@ class NumberBoxes:
         self.boxes.append(box)
         return box
 
-    def left_others(self, source: NumberBox) -> None:
-        """The trainee acted on `source`: any other box he was editing has lost focus (the blur
-        itself is reported by NUMBER_BOX_JS; without it this is how blur is inferred)."""
+    def left_others(self, source: NumberBox | None = None) -> None:
+        """The trainee acted on `source` (None: another control): any other box he was editing has
+        lost focus (NUMBER_BOX_JS reports blur; this makes up for a report that was lost)."""
         for box in self.boxes:
             if box is not source:
                 box.left()
@@ -177,7 +183,7 @@ class NumberBox:
 
     `lo`..`hi` is what is accepted (exact); the slider's ends are rounded outward for display.
     The server rewrites the text box only while it is not being edited: not focused (as the focus
-    button reports) and holding no unsubmitted text."""
+    mark reports) and holding no unsubmitted text."""
 
     def __init__(self, owner: NumberBoxes, label: str, lo: float, hi: float, step: float, value: float,
                  apply: Callable[[float], None], refuse: Callable[[str, object, float, float], None],
@@ -189,14 +195,12 @@ class NumberBox:
         with self.form:
             self.slider = gui.add_slider(label, outward(lo, False), outward(hi, True), step, value)
             self.text = gui.add_text("", self.fmt(value))
-            self.focus = gui.add_button(f"{label}: focus")  # clicked by NUMBER_BOX_JS, hidden
         self.value = value  # what the panel last asked to show
         self.shown = self.text.value  # what the server last wrote in the text box
         self.focused = False
         self.edited = False  # typed in since the server last wrote the box
         self.slider.on_update(self._thumb)
         self.text.on_update(self._typed)
-        self.focus.on_click(self._focused)
         self.form.on_submit(self._submit)
 
     def fmt(self, v: float) -> str:
@@ -232,32 +236,34 @@ class NumberBox:
         self.apply(v)
 
     async def _typed(self, event: viser.GuiEvent) -> None:
-        if event.client is not None:
-            self.edited = True
-            self.owner.left_others(self)
-
-    async def _focused(self, event: viser.GuiEvent) -> None:
-        if event.client is not None:
-            self.owner.left_others(self)
-            self.focused = True
+        if event.client is None:
+            return
+        with self.owner.lock:
+            if not self.edited and self.text.value == self.shown + FOCUS_MARK:
+                self.focused = True  # NUMBER_BOX_JS's focus mark, not an edit
+            else:
+                self.edited = True
+        self.owner.left_others(self)
 
     async def _submit(self, event: viser.GuiEvent) -> None:
+        self.left()
+
+    def left(self) -> None:
+        """This box lost focus (submitted on blur or Enter, or inferred): apply an edit it holds,
+        then show the value that passive updates skipped while it had focus."""
+        if not (self.focused or self.edited or self.text.value != self.shown):
+            return
         self.commit()
         with self.owner.lock:
             self.focused = False
             if not self.edited:
-                self._write(self.value)  # what passive updates skipped while it had focus
-
-    def left(self) -> None:
-        """This box lost focus (inferred): apply an edit it holds."""
-        self.commit()
-        self.focused = False
+                self._write(self.value)
 
     def commit(self) -> None:
         """Apply the typed text, if there is any (Enter or blur without an edit applies nothing,
         so a ride is not taken over by clicking into a box)."""
         with self.owner.lock:
-            if not (self.edited or self.text.value != self.shown):
+            if not self.edited:
                 return
             raw = str(self.text.value).strip().replace(",", ".").replace("\u2212", "-")
             try:
@@ -425,6 +431,8 @@ class TraineePanel:
 
     # ---- callbacks -----------------------------------------------------------------------
     def _from_user(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:
+        if event.client is not None:
+            self.numbers.left_others()  # a number box being edited has been left
         user_only(action, lambda: self._syncing)(event)  # not our own echo of the session's state
 
     def _command(self, event: viser.GuiEvent, action: Callable[[], None]) -> None:

@@ -126,8 +126,27 @@ class Trainee:
         self.page.locator('[role="option"]', has_text=option).first.click(timeout=timeout * 1000)
 
     def slider_input(self, label):
+        """The number box of the slider labelled `label` (nvmp/gui.py NumberBox: a text box in the
+        slider's form; the slider's own box is hidden)."""
         target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
-        return self.page.locator(f'[id="{target}"]').locator("xpath=..").locator(".mantine-NumberInput-root input")
+        return self.page.locator(f'form:has([id="{target}"])').locator("input:not([type=hidden]):visible")
+
+    def type_number(self, label, text, finish="Enter"):
+        """Type `text` into a number box at a person's pace; returns what the box showed after
+        each key. `finish`: "Enter", "blur" (click the 3D view) or None."""
+        box = self.slider_input(label)
+        box.click()
+        self.page.keyboard.press("Control+A")
+        shown = []
+        for ch in text:
+            self.page.keyboard.type(ch, delay=120)
+            shown.append(box.input_value().rstrip(" "))  # the focus mark: a trailing space (nvmp/gui.py)
+        time.sleep(0.3)
+        if finish == "Enter":
+            self.page.keyboard.press("Enter")
+        elif finish == "blur":
+            self.focus_scene()
+        return shown
 
     def focus_scene(self):
         self.page.mouse.click(300, 700)  # on the 3D view, away from the panel
@@ -360,7 +379,10 @@ def test_charts_show_export_pause_and_grow_to_the_large_view(trainee):
     plots = next(v.panel.plots for v in trainee.app.views if v.session is s)
     # The corner chart (DOFs) is drawn by uPlot in the page and is fed by the server.
     title = "DOFs: commanded (dashed) and after scaling"
-    wait_for(lambda: trainee.page.locator(".u-title", has_text=title).count() == 1, 15, "the corner chart")
+    heading = trainee.page.locator("b", has_text=title)  # the corner chart's title and legend line
+    wait_for(lambda: heading.count() == 1, 15, "the corner chart's title and legend")
+    legend = heading.locator("xpath=..").inner_text()
+    assert all(name in legend for name in ("roll", "pitch", "yaw", "heave", "surge", "sway")), legend
     wait_for(lambda: trainee.page.locator(".uplot canvas").count() >= 1, 15, "a uPlot canvas")
     box = trainee.slider_input("roll (rad)")
     box.fill("0.2")
@@ -392,6 +414,7 @@ def test_charts_show_export_pause_and_grow_to_the_large_view(trainee):
     trainee.page.get_by_text("Large view (all charts)").click()
     wait_for(lambda: all(h.visible for h in plots.charts.values()), 5, "the large view")
     wait_for(lambda: trainee.page.locator(".uplot").count() == len(plots.charts), 15, "eight charts in the page")
+    wait_for(lambda: trainee.page.locator(".u-title", has_text=title).count() == 1, 15, "the titles in the large view")
     wait_for(lambda: len(plots.charts["leg_forces"].data[0]) > 10, 10, "the leg-force chart's data")
     trainee.screenshot("charts-large.png")
     trainee.page.get_by_text("Large view (all charts)").click()
@@ -471,4 +494,133 @@ def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_
         assert words[0] == 170 and NEW_POSITION in words and words[-1] == PARK
     finally:
         peer.close()
+        trainee.close()
+
+
+# ---- number boxes (issue 11): applied on Enter or blur, never rewritten while being edited --------
+def record_calls(monkeypatch, obj, name):
+    calls = []
+    original = getattr(obj, name)
+    monkeypatch.setattr(obj, name, lambda *a: (calls.append(a), original(*a))[1])
+    return calls
+
+
+def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeypatch):
+    s = trainee.session
+    trainee.settle()
+    calls = record_calls(monkeypatch, s, "set_dof")
+    # Before: "-" "-0" sent 0 and the browser showed "0": -0.25 became +0.25.
+    shown = trainee.type_number("roll (rad)", "-0.25")
+    assert shown == ["-", "-0", "-0.", "-0.2", "-0.25"]
+    wait_for(lambda: s.target[ROLL] == pytest.approx(-0.25), 5, "Enter to apply the roll")
+    assert calls == [(ROLL, -0.25)]
+    assert trainee.slider_input("roll (rad)").input_value() == "-0.25"
+    # Before: "0" was sent first and clamped to heave's minimum 0.0506: the platform went down.
+    calls.clear()
+    shown = trainee.type_number("heave (m)", "0.4066", finish=None)
+    assert shown == ["0", "0.", "0.4", "0.40", "0.406", "0.4066"]
+    assert calls == [] and s.target[HEAVE] == pytest.approx(0.2286)  # nothing while typing
+    trainee.page.keyboard.press("Enter")
+    wait_for(lambda: s.target[HEAVE] == pytest.approx(0.4066), 5, "Enter to apply the heave")
+    assert calls == [(HEAVE, 0.4066)]
+    # Blur applies too; out of range is clamped to the exact software limit; junk is refused.
+    calls.clear()
+    trainee.type_number("pitch (rad)", "0.9", finish="blur")
+    limit = float(Platform.default().dof_max[PITCH])
+    wait_for(lambda: s.target[PITCH] == pytest.approx(limit), 5, "blur to apply the pitch")
+    assert calls == [(PITCH, limit)]
+    wait_for(
+        lambda: trainee.slider_input("pitch (rad)").input_value() == f"{limit:.4f}".rstrip("0"), 5, "the clamped value"
+    )
+    trainee.type_number("surge (m)", "abc")
+    trainee.page.wait_for_selector("text=Value refused", timeout=10_000)
+    wait_for(lambda: trainee.slider_input("surge (m)").input_value() == "0", 5, "the box to show the value again")
+    assert s.target[SURGE] == 0.0
+    # The slider ends are rounded (outward) for display; what is accepted stays exact.
+    target = trainee.page.locator('label:text-is("roll (rad)")').get_attribute("for")
+    text = trainee.page.locator(f'form:has([id="{target}"])').inner_text()
+    assert "0.3666" in text and "0.366519" not in text, text
+
+
+@pytest.fixture(scope="module")
+def playing(browser):
+    """A server like `nvmp serve --play`: every tab is offered the demo ride, playing on a loop from
+    a different moment per tab."""
+    from nvmp.ride import read_ride
+    from nvmp.server import DEMO_RIDE
+
+    platform = Platform.default()
+    server = App(
+        platform, "127.0.0.1", free_port(), verbose=False, joystick=None, charts="corner",
+        ride=read_ride(DEMO_RIDE, platform), play=True,
+    )  # fmt: skip
+    yield server
+    server.stop()
+
+
+def test_a_playing_ride_shows_in_the_inputs_and_a_focused_box_is_left_alone(playing, browser, monkeypatch):
+    trainee = Trainee(playing, browser)
+    try:
+        s, page = trainee.session, trainee.page
+        start = s.playback.time_s
+        if start > 0.05:  # told why the ride does not start at 0
+            page.wait_for_selector("text=/playing from [0-9]+ s/", timeout=10_000)
+            page.wait_for_selector("text=so that every tab shows a different moment", timeout=10_000)
+        page.wait_for_selector("text=, playing, 1x", timeout=10_000)
+
+        # The DOF inputs show the commanded pose (the panel's rate: a second while passive).
+        def follows():
+            shown = float(trainee.slider_input("heave (m)").input_value())
+            return abs(shown - float(s.last.commanded[HEAVE])) < 0.02 and abs(shown - 0.2286) > 1e-4
+
+        wait_for(follows, 20, "the heave box to follow the ride")
+        # A box with focus is not rewritten, even before anything is typed in it.
+        box = trainee.slider_input("Time (s)")
+        box.click()
+        time.sleep(0.3)
+        first, t0 = box.input_value(), s.playback.time_s
+        seen = []
+        for _ in range(6):
+            time.sleep(0.4)
+            seen.append(box.input_value())
+        assert s.playback.time_s > t0 + 2.0 and seen == [first] * 6, seen
+        seeks = record_calls(monkeypatch, s, "ride")
+        trainee.page.keyboard.press("Control+A")
+        shown = []
+        for ch in "12.5":
+            page.keyboard.type(ch, delay=120)
+            shown.append(box.input_value().rstrip(" "))
+        time.sleep(1.2)  # past a passive refresh
+        assert shown == ["1", "12", "12.", "12.5"] and box.input_value().strip() == "12.5" and seeks == []
+        page.keyboard.press("Enter")
+        wait_for(lambda: seeks == [("seek", 12.5)], 5, "Enter to seek")
+        assert 12.5 <= s.playback.time_s < 14.0
+        # Left (blurred), the box follows the ride again.
+        wait_for(lambda: float(box.input_value()) > 13.0, 10, "the Time box to follow the ride")
+        # Another machine state drives: the ride panel says so (it said "playing").
+        trainee.choose("Machine state", "demo")
+        wait_for(lambda: s.machine_state == "demo", 5, "the demo")
+        page.wait_for_selector("text=loaded, not driving (machine state demo)", timeout=10_000)
+        # Taking over with a box continues from the commanded pose (no jump in the other DOFs).
+        trainee.type_number("yaw (rad)", "0.1")
+        wait_for(lambda: s.machine_state == "keyboard" and s.target[2] == pytest.approx(0.1), 5, "the take-over")
+        assert np.allclose(np.delete(s.target, 2), np.delete(s.pose, 2), atol=0.05)
+    finally:
+        trainee.close()
+
+
+def test_at_1280x720_the_corner_chart_leaves_the_platform_visible(playing, browser):
+    trainee = Trainee(playing, browser)
+    try:
+        page = trainee.page
+        heading = page.locator("b", has_text="DOFs: commanded (dashed) and after scaling")
+        for width, height in ((1280, 720), (1920, 1080)):
+            page.set_viewport_size({"width": width, "height": height})
+            wait_for(lambda: heading.count() == 1, 15, "the corner chart")
+            time.sleep(1.5)
+            top = heading.bounding_box()["y"] - 50  # the window's tab bar above it
+            # The platform's base ends ~30 % above the bottom edge at any window size.
+            assert top > 0.67 * height, (width, height, top)
+            trainee.screenshot(f"corner-chart-{width}x{height}.png")
+    finally:
         trainee.close()
