@@ -51,6 +51,9 @@ CHUNK = 20_000
 # A rate counts as beyond the envelope only past this fraction of the limit: absorbs the
 # rounding of differencing a ride that runs exactly at a limit.
 ENVELOPE_TOLERANCE = 1e-9
+# The heuristic runs up to 1 / mlimit cycles a frame: 1e-9 ran for minutes on a 5-minute ride,
+# 1e-320 overflowed. 1e-4 is at most 10,000 cycles (the paper's 0.01: 100).
+MIN_MLIMIT = 1e-4
 # Above this many frames, plot_analysis draws a min/max envelope per pixel column.
 PLOT_DECIMATE_ABOVE = 20_000
 
@@ -196,8 +199,8 @@ def analyze(
         raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {methods!r}")
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz}")
-    if not 0 < mlimit <= 1:
-        raise ValueError(f"mlimit must be in (0, 1], got {mlimit}")
+    if not MIN_MLIMIT <= mlimit <= 1:
+        raise ValueError(f"mlimit must be from {MIN_MLIMIT:g} to 1, got {mlimit}")
     if dynamics_on not in DYNAMICS_ON:
         raise ValueError(f"dynamics_on must be one of {', '.join(DYNAMICS_ON)}, got {dynamics_on!r}")
     chunk = CHUNK if chunk is None else int(chunk)

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from nvmp.analysis import DYNAMICS_ON, RideAnalysis, analyze, format_duration, paper_number
+from nvmp.analysis import DYNAMICS_ON, MIN_MLIMIT, RideAnalysis, analyze, format_duration, paper_number
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.dynamics import STANDARD_GRAVITY
 from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT
@@ -79,7 +79,10 @@ def add_analyze_parser(subparsers: argparse._SubParsersAction, common_parent: ar
         help="scaling methods to run (default both); the Table 1 columns are the heuristic's",
     )
     p.add_argument(
-        "--mlimit", type=_mlimit, default=MLIMIT, help=f"heuristic move limit per cycle, in (0, 1] (default {MLIMIT})"
+        "--mlimit",
+        type=_mlimit,
+        default=MLIMIT,
+        help=f"heuristic move limit per cycle, from {MIN_MLIMIT:g} to 1 (default {MLIMIT})",
     )
     p.add_argument(
         "--cycle-budget",
@@ -184,8 +187,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 def _mlimit(text: str) -> float:
     value = _number(text)
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    if not MIN_MLIMIT <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be from {MIN_MLIMIT:g} to 1, got {text}")
     return value
 
 

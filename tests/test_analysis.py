@@ -701,3 +701,16 @@ def analyze_cli_json(capsys, *argv):
     assert code == 0
     (d,) = json.loads(out)
     return d
+
+
+def test_mlimit_too_small_to_finish_is_refused(capsys, rides):
+    # Before: --mlimit 1e-320 ended in an OverflowError traceback (1 / mlimit cycles), 1e-9 ran for minutes.
+    for value in ("1e-320", "1e-9", "5e-5"):
+        with pytest.raises(SystemExit) as exc:
+            parser().parse_args(["analyze", rides["surge"], "--mlimit", value])
+        assert exc.value.code == 2
+        assert capsys.readouterr().err.splitlines()[-1].endswith(f"--mlimit: must be from 0.0001 to 1, got {value}")
+    with pytest.raises(ValueError, match="mlimit must be from 0.0001 to 1, got 1e-320"):
+        analyze(P, still(3), mlimit=1e-320)
+    slow = analyze(P, surge_ride(), mlimit=1e-4, methods=("heuristic",))  # the smallest: 10,000 cycles at most
+    assert slow.violated == slow.excess == 100 and slow.cycles_max == 69 and slow.max_dml == pytest.approx(0.0069)
