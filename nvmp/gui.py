@@ -60,7 +60,10 @@ Steps: {step_m:g} m for heave, surge, sway; {step_rad:g} rad ({math.degrees(step
 yaw (settable under *Inputs*). Key repeat repeats the step. `I`/`i` are reserved for stereo.
 
 **Inputs**: a slider with its number box per DOF, within the 6DOF2000E software limits (rad, m;
-heave from the settled position). Every input moves the platform within the velocity and
+heave from the settled position). The thumb acts at once; a typed value applies on Enter or when
+you click elsewhere, never while you type. While a ride, the demo or a joystick drives, the inputs
+show the commanded pose, and typing or dragging takes over from there. Every input moves the
+platform within the velocity and
 acceleration limits; nothing jumps.
 
 **Commands**: *Proceed to neutral*, *Park* (settled), *Camera home*, *Help*.
