@@ -327,6 +327,8 @@ def check_internals() -> list[str]:
         for name in names:
             if not hasattr(owner, name):
                 problems.append(f"{owner.__module__}.{owner.__name__}.{name}")
+    if not has_run_javascript():
+        problems.append("viser._messages.RunJavascriptMessage(source)")
     if not callable(getattr(viser._scene_api, "_encode_image_binary", None)):
         problems.append("viser._scene_api._encode_image_binary")
     buffer_fields = set(getattr(_infra.AsyncMessageBuffer, "__dataclass_fields__", {}))
