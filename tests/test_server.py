@@ -6,7 +6,7 @@ import time
 from collections import Counter
 
 import pytest
-from conftest import RawTab, free_port
+from conftest import RawTab, free_port, wait_for
 
 from nvmp import Platform
 from nvmp.cli import main
@@ -102,3 +102,20 @@ def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
         for tab in tabs:
             tab.close()
         app.stop()
+
+
+def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
+    """The old writer used stats.json.tmp: a symlink planted there overwrote any file it named."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    stats = tmp_path / "stats.json"
+    (tmp_path / "stats.json.tmp").symlink_to(victim)
+    app = App(Platform.default(), "127.0.0.1", free_port(), stats_file=stats, verbose=False, joystick=None)
+    try:
+        wait_for(lambda: stats.exists(), what="the stats file")
+        time.sleep(1.2)  # a second write replaces the first
+    finally:
+        app.stop()
+    assert victim.read_text() == "precious"
+    assert json.loads(stats.read_text())["ticks"] > 0 and not stats.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stats.json", "stats.json.tmp", "victim.txt"]
