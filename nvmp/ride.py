@@ -148,6 +148,7 @@ _CHANNELS = {"moog": np.array(MOOG_CHANNELS), "paper": np.array(PAPER_CHANNELS)}
 _INVERSE = {k: np.argsort(v) for k, v in _CHANNELS.items()}  # channel per NVMP index
 _LAYOUT_KEYS = ("byte_order", "channel_order", "header", "rate_hz", "span")
 _MIN_SPAN = 1e-9
+_CSV_BLOCK_ROWS = 65536
 _RATE_TOLERANCE = 0.01  # time-column steps and rate comments must agree within 1 %
 _HEADERLESS_RATE_TOLERANCE = 1e-6
 
@@ -644,8 +645,19 @@ def decode_csv(text: str, source: str = "<ride>", rate_hz: float | None = None) 
             )  # fmt: skip
 
     width = len(names)
+    # Parsed in blocks of rows: the fields of a whole 100 MB file as Python strings took ~15x its size.
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in wanted}
+    line_parts: list[np.ndarray] = []
     rows: list[list[str]] = []
     linenos: list[int] = []
+
+    def parse_block() -> None:
+        for name, j in wanted.items():
+            parts[name].append(_column([r[j] for r in rows], linenos, name, j + 1, source))
+        line_parts.append(np.array(linenos, dtype=np.int64))
+        rows.clear()
+        linenos.clear()
+
     for lineno, raw in enumerate(lines[i + 1 :], start=i + 2):
         line = raw.strip()
         if not line or line.startswith("#"):
@@ -658,21 +670,24 @@ def decode_csv(text: str, source: str = "<ride>", rate_hz: float | None = None) 
             )  # fmt: skip
         rows.append(fields)
         linenos.append(lineno)
-    if not rows:
+        if len(rows) >= _CSV_BLOCK_ROWS:
+            parse_block()
+    if rows:
+        parse_block()
+    if not line_parts:
         raise RideError(source, f"no frames after the header row (line {header_line})")
-
-    columns = {
-        name: _column([r[j] for r in rows], linenos, name, j + 1, source) for name, j in wanted.items()
-    }  # fmt: skip
+    del lines
+    columns = {name: np.concatenate(arrays) for name, arrays in parts.items()}
+    all_lines = np.concatenate(line_parts)
     dofs = np.stack([columns[name] for name in DOF_NAMES], axis=1)
     rate = rate_comment[0] if rate_comment else (rate_hz if rate_hz is not None else 60.0)
-    if "time" in columns and len(rows) > 1:
-        rate = _rate_from_time(columns["time"], linenos, wanted["time"] + 1, rate_comment, source)
+    if "time" in columns and len(all_lines) > 1:
+        rate = _rate_from_time(columns["time"], all_lines, wanted["time"] + 1, rate_comment, source)
     return Ride._adopt(dofs, float(rate), title)
 
 
 def _rate_from_time(
-    time: np.ndarray, linenos: list[int], number: int, rate_comment: tuple[float, int] | None, source: str
+    time: np.ndarray, linenos: np.ndarray, number: int, rate_comment: tuple[float, int] | None, source: str
 ) -> float:
     first, last = float(time[0]), float(time[-1])
     span = last - first

@@ -721,3 +721,19 @@ def test_twelve_bytes_of_junk_text_are_not_a_ride(tmp_path):
     with pytest.raises(RideError, match="13 bytes is not a whole number of 12-byte frames"):
         decode_upload("x", junk + b"\xff", P)
     assert decode_upload("x", MOOG_BIG, P).frames == 1
+
+
+def test_csv_parsed_in_blocks_gives_the_same_ride_and_lines(monkeypatch):
+    dofs = np.random.default_rng(3).uniform(-0.1, 0.1, (10, 6))
+    text = encode_csv(Ride(dofs, rate_hz=50.0, title="b"))
+    monkeypatch.setattr(ride_module, "_CSV_BLOCK_ROWS", 3)
+    back = decode_csv(text)
+    assert back.dofs.tobytes() == dofs.tobytes() and back.rate_hz == 50.0
+    lines = text.splitlines()
+    lines[11] = lines[11].replace(lines[11].split(",")[4], "x", 1)  # frame 8, heave, in the third block
+    with pytest.raises(RideError, match=r"^<ride>: line 12, column 5 \(heave\): not a number: 'x'$"):
+        decode_csv("\n".join(lines))
+    lines = text.splitlines()
+    lines[8] = "0.11" + lines[8][lines[8].index(",") :]  # frame 5 at 0.11 s, not 0.1 s (second block)
+    with pytest.raises(RideError, match=r"line 9, column 1 \(time\): step 0\.03"):
+        decode_csv("\n".join(lines))
