@@ -233,13 +233,19 @@ def analyze(
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)
         size = stop - start
-        part = ride[start:stop]
         # Scaled two frames further: the dynamics' central differences at the chunk's last frames need them.
         ahead = ride[start : min(stop + 2, n)]
-        results = {m: scale(platform, ahead, m, mlimit=mlimit, cycle_budget=cycle_budget) for m in methods}
-        results = {m: _head_of(r, size) for m, r in results.items()}
-        first = results[methods[0]]
+        # Clamp and IK once for both methods; each scales only the violated frames (a legal frame
+        # keeps its clamped pose: scale() would give exactly that, after its own clamp and IK).
         clamped_ahead = clamp_dofs(platform, ahead)
+        lengths_ahead = platform.leg_lengths(clamped_ahead)
+        violated_ahead = ~((lengths_ahead >= lo_leg) & (lengths_ahead <= hi_leg)).all(axis=1)
+        clamped_flags = (clamped_ahead != ahead).any(axis=1)
+        results = {
+            m: _scale_violated(platform, clamped_ahead, violated_ahead, clamped_flags, m, mlimit, cycle_budget, size)
+            for m in methods
+        }  # fmt: skip
+        first = results[methods[0]]
         shown_ahead = results[shown_method].ahead_dofs if dynamics_on == "scaled" else clamped_ahead
         window = np.concatenate([shown_tail, shown_ahead])
         solved = dyn.add(window, start - len(shown_tail), start, stop)
@@ -253,8 +259,7 @@ def analyze(
         clamped += int(np.count_nonzero(first.clamped))
         violated += idx.size
         if idx.size:
-            # Legs can only be out of range on violated frames: IK on those alone.
-            lengths = platform.leg_lengths(clamp_dofs(platform, part[idx]))
+            lengths = lengths_ahead[idx]  # legs can only be out of range on violated frames
             short += np.count_nonzero(lengths < lo_leg, axis=0)
             long += np.count_nonzero(lengths > hi_leg, axis=0)
         if heuristic:
@@ -317,7 +322,7 @@ def analyze(
 
 @dataclass(frozen=True)
 class _Head:
-    """The first `size` frames of a ScalingResult of a longer part (the rest only feeds the dynamics)."""
+    """The scaling of a chunk's first `size` frames (`ahead_dofs`: all, the look-ahead too, for the dynamics)."""
 
     violated: np.ndarray
     clamped: np.ndarray
@@ -328,10 +333,28 @@ class _Head:
     ahead_dofs: np.ndarray  # all frames, the look-ahead too
 
 
-def _head_of(result: object, size: int) -> _Head:
+def _scale_violated(
+    platform: Platform,
+    clamped: np.ndarray,
+    violated: np.ndarray,
+    clamped_flags: np.ndarray,
+    method: str,
+    mlimit: float,
+    cycle_budget: int,
+    size: int,
+) -> _Head:
+    """scale(platform, raw, method) for a part whose clamped poses and violated frames are known."""
+    n = len(clamped)
+    dofs, cycles, factor = clamped, np.zeros(n, dtype=np.int64), np.ones(n)
+    idx = np.flatnonzero(violated)
+    if idx.size:
+        sub = scale(platform, clamped[idx], method, mlimit=mlimit, cycle_budget=cycle_budget)
+        dofs = clamped.copy()
+        dofs[idx], cycles[idx], factor[idx] = sub.dofs, sub.cycles, sub.factor
+    dml = np.minimum(cycles * mlimit, 1.0)
     return _Head(
-        result.violated[:size], result.clamped[:size], result.excess[:size], result.dml[:size],
-        result.cycles[:size], result.factor[:size], result.dofs,
+        violated[:size], clamped_flags[:size], (cycles > cycle_budget)[:size], dml[:size], cycles[:size],
+        factor[:size], dofs,
     )  # fmt: skip
 
 
