@@ -298,3 +298,22 @@ def test_analyze_refuses_insane_rides_in_one_line(capsys, tmp_path, name, text, 
     path.write_text(text)
     code, out, err = run(capsys, "analyze", str(path))
     assert code == 2 and out == "" and err.startswith(f"nvmp: {path}: {message}") and err.count("\n") == 1
+
+
+def rows_like():
+    token = st.sampled_from(
+        ["row", "A", "B", "C", "D", "E", "F", "a", "out of range", "0.86", "1", "-2e-3", "nan", "inf", "", " ", '"',
+         '"A,1"', "x", "1e308", "#", ";", "\t"]
+    )  # fmt: skip
+    return st.lists(st.lists(token, max_size=10).map(",".join), max_size=6).map("\n".join)
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=st.text(max_size=200) | rows_like())
+def test_parse_rows_by_header_names_fuzz(text):
+    try:
+        rows = parse_rows(text, 6, "fuzz", names=("A", "B", "C", "D", "E", "F"))
+    except RowsError as exc:
+        assert str(exc).startswith("fuzz: ") and "\n" not in str(exc)
+    else:
+        assert rows.ndim == 2 and rows.shape[1] == 6 and np.isfinite(rows).all()
