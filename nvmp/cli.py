@@ -24,7 +24,7 @@ import numpy as np
 from nvmp import kinematics
 from nvmp.csv_rows import RowsError, parse_rows
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
-from nvmp.moog_base import ENGAGE_DELAY
+from nvmp.moog_base import ENGAGE_DELAY, WATCHDOG_S
 from nvmp.platform import Platform
 from nvmp.platform_file import PlatformFileError
 
@@ -205,7 +205,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             ride=ride, play=args.play and ride is not None, recordings=recordings,
             joystick=None if args.no_joystick else pygame_backend, charts=args.charts,
             net_host=args.net_host, moog_port=args.moog_port, moog_revision=args.moog_revision,
-            engage_delay=args.engage_delay, net_port=args.net_port, moog_output=args.moog_output,
+            engage_delay=args.engage_delay, moog_watchdog=args.moog_watchdog, net_port=args.net_port,
+            moog_output=args.moog_output,
             operator_token=args.operator_token,
             joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
         )  # fmt: skip
@@ -334,6 +335,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=ENGAGE_DELAY,
         metavar="S",
         help=f"the virtual base's engage time (default {ENGAGE_DELAY:g} s, as the hardware)",
+    )
+    p.add_argument(
+        "--moog-watchdog",
+        type=positive_float,
+        default=WATCHDOG_S,
+        metavar="S",
+        help=f"the virtual base faults when no valid packet has arrived for this long (default {WATCHDOG_S:g} s, "
+        "judged by the kernel's arrival times)",
     )
     p.add_argument("--net-port", type=_port, metavar="PORT", help="receive NVMP frames on this UDP port")
     p.add_argument(

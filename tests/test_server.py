@@ -119,3 +119,18 @@ def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
     assert victim.read_text() == "precious"
     assert json.loads(stats.read_text())["ticks"] > 0 and not stats.is_symlink()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stats.json", "stats.json.tmp", "victim.txt"]
+
+
+def test_the_virtual_base_s_watchdog_timeout_is_an_option(capsys):
+    udp = free_port()
+    app = App(
+        Platform.default(), "127.0.0.1", free_port(), verbose=False, joystick=None, moog_port=udp, moog_watchdog=0.5
+    )
+    try:
+        assert app.moog_base.status()["watchdog_s"] == 0.5
+    finally:
+        app.stop()
+    for bad in ("0", "-1", "nan", "inf"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["serve", "--moog-port", str(udp), "--moog-watchdog", bad])
+        assert exit_.value.code == 2 and "--moog-watchdog" in capsys.readouterr().err
