@@ -40,7 +40,7 @@ import numpy as np
 from nvmp.dofs import DOF_NAMES, DOF_UNITS, as_dofs
 from nvmp.dynamics import STANDARD_GRAVITY, backward_differences, sampled_rates, solve_dynamics
 from nvmp.limits import clamp_dofs, leg_bounds
-from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT, scale
+from nvmp.scaling import CYCLE_BUDGET, METHODS, MIN_MLIMIT, MLIMIT, scale
 
 if TYPE_CHECKING:
     from nvmp.platform import Platform
@@ -51,9 +51,6 @@ CHUNK = 20_000
 # A rate counts as beyond the envelope only past this fraction of the limit: absorbs the
 # rounding of differencing a ride that runs exactly at a limit.
 ENVELOPE_TOLERANCE = 1e-9
-# The heuristic runs up to 1 / mlimit cycles a frame: 1e-9 ran for minutes on a 5-minute ride,
-# 1e-320 overflowed. 1e-4 is at most 10,000 cycles (the paper's 0.01: 100).
-MIN_MLIMIT = 1e-4
 # Above this many frames, plot_analysis draws a min/max envelope per pixel column.
 PLOT_DECIMATE_ABOVE = 20_000
 

@@ -15,10 +15,10 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from nvmp.analysis import DYNAMICS_ON, MIN_MLIMIT, RideAnalysis, analyze, format_duration, paper_number
+from nvmp.analysis import DYNAMICS_ON, RideAnalysis, analyze, format_duration, paper_number
 from nvmp.dofs import DOF_NAMES, DOF_UNITS
 from nvmp.dynamics import STANDARD_GRAVITY
-from nvmp.scaling import CYCLE_BUDGET, METHODS, MLIMIT
+from nvmp.scaling import CYCLE_BUDGET, METHODS, MIN_MLIMIT, MLIMIT
 
 # Rides longer than this get a progress bar (on a terminal).
 PROGRESS_ABOVE = 50_000

@@ -32,6 +32,9 @@ Method = Literal["heuristic", "exact"]
 METHODS: tuple[str, ...] = ("heuristic", "exact")
 
 MLIMIT = 0.01
+# The heuristic runs up to 1 / mlimit cycles a frame: 1e-9 ran for minutes on a 5-minute ride,
+# 1e-320 overflowed. 1e-4 is at most 10,000 cycles (the paper's 0.01: 100).
+MIN_MLIMIT = 1e-4
 # The cycle budget that stands for one 1/60 s frame in the paper's 2003 implementation. The paper
 # gives no figure, but Table 1 bounds it: its "Smooth" ride needed dml 0.54 (54 cycles at
 # mlimit 0.01) on a frame that was not counted as excess, so the budget was above 54; and at 100
@@ -77,8 +80,8 @@ def scale(
     """
     if method not in METHODS:
         raise ValueError(f"unknown scaling method {method!r}; choose one of {', '.join(METHODS)}")
-    if not 0 < mlimit <= 1:
-        raise ValueError(f"mlimit must be in (0, 1], got {mlimit}")
+    if not MIN_MLIMIT <= mlimit <= 1:
+        raise ValueError(f"mlimit must be from {MIN_MLIMIT:g} to 1, got {mlimit}")
     raw = as_dofs(dofs)
     if raw.ndim == 1 and method == "heuristic":
         return _heuristic_one(platform, raw.tolist(), mlimit, cycle_budget)

@@ -193,8 +193,9 @@ def test_vectorised_over_a_ride_with_report():
 def test_bad_arguments():
     with pytest.raises(ValueError, match="unknown scaling method"):
         scale(P, P.neutral, method="magic")
-    with pytest.raises(ValueError, match="mlimit"):
-        scale(P, P.neutral, mlimit=0)
+    for tiny in (0, 1e-320, 1e-9, 9.9e-5, float("nan")):  # 1e-320 overflowed, 1e-9 ran for minutes
+        with pytest.raises(ValueError, match="mlimit"):
+            scale(P, P.neutral, mlimit=tiny)
     with pytest.raises(ValueError, match="last axis of 6"):
         scale(P, [1, 2, 3])
 
