@@ -322,6 +322,7 @@ class TraineePanel:
         self.client, self.session, self.scene, self._stats = client, session, scene, stats
         self.recordings = recordings
         self.jobs = jobs or JobPool(inline=True)
+        self.closed = False  # set when the tab closes: a job finishing later delivers nothing
         p = session.platform
         gui = client.gui
         self._last_panel = self._last_timing = 0.0
@@ -527,6 +528,8 @@ class TraineePanel:
         name, platform = upload.name, self.session.platform
 
         def done(ride: object, error: Exception | None) -> None:
+            if self.closed:
+                return  # the tab closed while its ride was decoded: nothing to load it into
             if error is not None:
                 reason = str(error) if isinstance(error, RideError | ValueError) else f"{type(error).__name__}: {error}"
                 self._notify("Ride rejected", reason)
@@ -592,6 +595,7 @@ class TraineePanel:
 
     def close(self) -> None:
         """The tab closed: drop the upload guard and whatever upload viser still keeps."""
+        self.closed = True
         self._unguard()
         forget_upload(self.upload)
         self._ride_shown = None  # the ride (up to ~130 MB decoded) must not wait for the GC

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 from collections.abc import Callable
@@ -37,6 +38,10 @@ WORKER_NICE = 10  # the workers yield the cores to the 60 Hz loop, the browsers 
 
 def _worker_started() -> None:
     keep_large_blocks_separate()
+    # Ctrl+C and a terminal's hangup reach the whole process group: the server decides when its
+    # workers end (JobPool.close), they must not die mid-job with a traceback each.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     try:
         os.nice(WORKER_NICE)
     except OSError:
@@ -98,10 +103,9 @@ class JobPool:
                 result, error = None, exc
             self._finish(owner, done, result, error)
             return
-        with self._lock:
-            generation = self._generation
         try:
             with self._lock:
+                generation = self._generation
                 future = self._start().submit(_job, fn, args)
         except (BrokenProcessPool, RuntimeError) as exc:
             self._restart(generation, exc)
@@ -148,7 +152,18 @@ class JobPool:
             return self._running.get(owner, 0)
 
     def close(self) -> None:
+        """Stop at once: queued jobs are cancelled and running ones killed (a decode of a big
+        ride must not hold up the server's exit; its tab is gone anyway)."""
         with self._lock:
             executor, self._executor = self._executor, None
-        if executor is not None:
-            executor.shutdown(wait=False, cancel_futures=True)
+            self._generation += 1
+        if executor is None:
+            return
+        # The executor has no public way to end running jobs before Python 3.14's
+        # terminate_workers(); without this its exit hook waits for them.
+        workers = list(getattr(executor, "_processes", {}).values())
+        executor.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join(timeout=2)

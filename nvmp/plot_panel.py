@@ -116,6 +116,7 @@ class PlotPanel:
     ) -> None:
         self.client, self.session, self._notify = client, session, notify
         self.jobs = jobs or JobPool(inline=True)
+        self.closed = False
         self._told_busy = False  # one "still working" notice per busy spell, not one per click
         self.budget = budget or ChartBudget(per_tick=1_000_000)  # a panel alone is not rationed
         gui = client.gui
@@ -253,6 +254,7 @@ class PlotPanel:
         send_uplot_data(handle, data)
 
     def close(self) -> None:
+        self.closed = True
         self._frozen = None  # a paused snapshot of up to 60 s of telemetry
 
     # ---- exports -----------------------------------------------------------------------------
@@ -276,6 +278,8 @@ class PlotPanel:
 
         def done(data: bytes | None, error: Exception | None) -> None:
             self._told_busy = False
+            if self.closed:
+                return
             if error is not None:  # an export must never take the panel down
                 self._notify("Export failed", f"{type(error).__name__}: {error}", True)
             else:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -42,6 +43,8 @@ class Recorder:
             raise OSError(f"no free recording file name in {directory}")
         self.path = path
         self.rate_hz = rate_hz
+        # The 60 Hz loop adds frames while a GUI thread (Stop recording, a closing tab) may stop it.
+        self._lock = threading.Lock()
         self.frames = 0
         self._rows: list[list[str | float]] = []
         self._last_flush = time.monotonic()
@@ -55,14 +58,22 @@ class Recorder:
         return self.frames / self.rate_hz
 
     def add(self, dofs: np.ndarray) -> None:
-        t = self.frames / self.rate_hz
-        self._rows.append([f"{t:.6f}", *(float(v) for v in dofs)])  # floats: the csv module writes repr
-        self.frames += 1
-        now = time.monotonic()
-        if now - self._last_flush >= FLUSH_S:
-            self.flush(now)
+        """One frame; a recording already stopped takes no more (ValueError, as a closed file)."""
+        with self._lock:
+            if self._file.closed:
+                raise ValueError("the recording was stopped")
+            t = self.frames / self.rate_hz
+            self._rows.append([f"{t:.6f}", *(float(v) for v in dofs)])  # floats: the csv module writes repr
+            self.frames += 1
+            now = time.monotonic()
+            if now - self._last_flush >= FLUSH_S:
+                self._flush(now)
 
     def flush(self, now: float | None = None) -> None:
+        with self._lock:
+            self._flush(now)
+
+    def _flush(self, now: float | None = None) -> None:
         if self._rows:
             self._writer.writerows(self._rows)
             self._rows.clear()
@@ -71,8 +82,9 @@ class Recorder:
 
     def stop(self) -> Path:
         """Write what is left, fsync and close; returns the file's path."""
-        if not self._file.closed:
-            self.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        with self._lock:
+            if not self._file.closed:
+                self._flush()
+                os.fsync(self._file.fileno())
+                self._file.close()
         return self.path

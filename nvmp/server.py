@@ -10,6 +10,7 @@ the GIL with it: when the tick keeps a core busy, delivery collapses (viser-note
 from __future__ import annotations
 
 import collections
+import contextlib
 import gc
 import json
 import os
@@ -19,7 +20,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -405,22 +406,29 @@ class App:
         )
         write_atomically(self.stats_file, data)
 
-    def stop(self, park_timeout: float = EXIT_PARK_WAIT_S) -> None:
-        """Shut down: recordings completed first, then an engaged motion base parked (waiting at
-        most `park_timeout` s), then the workers, the joystick thread and the web server."""
-        self._stop.set()
-        self._thread.join(timeout=2)
-        for view in self.views:  # nothing a trainee recorded is lost on shutdown: first of all
-            if view.session.recorder is not None:
-                recorder = view.session.stop_recording()
-                print(f"nvmp: recording completed: {recorder.path} ({recorder.frames} frames)", file=sys.stderr)
+    def stop(self, park_timeout: float = EXIT_PARK_WAIT_S, hold: Callable = contextlib.nullcontext) -> None:
+        """Shut down: the first PARK to an engaged motion base at once, then every recording
+        completed, then the base's parking waited for (at most `park_timeout` s), then the workers,
+        the joystick thread and the web server. Within `hold()` (the signals' deferral, see
+        `serve`) nothing interrupts the first two; only the wait for the base may be cut short."""
+        with hold():
+            if self.output is not None and self.output.moving:
+                self.output.stop()  # sends the first PARK now, from this thread
+            self._stop.set()
+            self._thread.join(timeout=2)
+            for view in self.views:  # nothing a trainee recorded is lost on shutdown
+                if view.session.recorder is not None:
+                    recorder = view.session.stop_recording()
+                    print(f"nvmp: recording completed: {recorder.path} ({recorder.frames} frames)", file=sys.stderr)
         try:
-            self.network.close(park_timeout)  # parks an engaged motion base first (a second Ctrl+C cuts it short)
-            if self.joystick is not None:
-                self.joystick.stop()
-            self.jobs.close()
+            self.network.close(park_timeout)  # waits for the base to park (a second signal cuts it short)
         finally:
-            self.server.stop()
+            try:
+                if self.joystick is not None:
+                    self.joystick.stop()
+                self.jobs.close()
+            finally:
+                self.server.stop()
 
 
 def write_atomically(path: Path, text: str) -> None:
@@ -444,17 +452,64 @@ class Shutdown(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an er
     """A signal asked the server to end (BaseException, so no `except Exception` swallows it)."""
 
 
-def _on_signal(signum: int, frame: object) -> None:
-    raise Shutdown(signal.Signals(signum).name)
+class ShutdownSignals:
+    """SIGINT, SIGTERM and SIGHUP raise Shutdown in the main thread, except while `held()`:
+    then one is remembered and raised when the held block ends. Starting the server and saving
+    what trainees recorded are held, so a signal (or a second one) cannot leave either half done."""
+
+    def __init__(self) -> None:
+        self._held = False
+        self.pending: int | None = None
+
+    def install(self) -> None:
+        for signum in SHUTDOWN_SIGNALS:
+            signal.signal(signum, self._handle)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self._held:
+            self.pending = signum
+            return
+        raise Shutdown(signal.Signals(signum).name)
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        was, self._held = self._held, True
+        try:
+            yield
+        finally:
+            self._held = was
+            if not was and self.pending is not None:
+                signum, self.pending = self.pending, None
+                raise Shutdown(signal.Signals(signum).name)
 
 
 def serve(platform: Platform, host: str, port: int, **options: object) -> int:
-    """Run until Ctrl+C; prints where to point a browser."""
+    """Run until Ctrl+C, SIGTERM or SIGHUP; prints where to point a browser."""
     # Before anything starts a thread or SDL: SDL installs its own SIGTERM handler where it finds
     # the default one, and only the main thread receives Python's signal handlers.
-    for signum in SHUTDOWN_SIGNALS:
-        signal.signal(signum, _on_signal)
-    app = App(platform, host, port, **options)
+    signals = ShutdownSignals()
+    signals.install()
+    app = None
+    try:
+        with signals.held():  # a signal while starting: start completely, then shut down
+            app = App(platform, host, port, **options)
+            _print_banner(app, platform, host, port)
+        while True:
+            time.sleep(3600)
+    except Shutdown as exc:
+        print(f"nvmp: {exc}: shutting down", file=sys.stderr, flush=True)
+    finally:
+        if app is not None:
+            if app.output is not None and app.output.moving:
+                print("nvmp: parking the motion base before exit (a second signal leaves it now)", flush=True)
+            try:
+                app.stop(hold=signals.held)
+            except Shutdown as exc:
+                print(f"nvmp: {exc} again: not waiting for the motion base to park", file=sys.stderr, flush=True)
+    return 0
+
+
+def _print_banner(app: App, platform: Platform, host: str, port: int) -> None:
     ride, recordings = app.ride, app.recordings
     print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
     if ride is not None:
@@ -476,13 +531,3 @@ def serve(platform: Platform, host: str, port: int, **options: object) -> int:
             print(f"  on the LAN: http://{address}:{port}", flush=True)
     elif not host.startswith("127.") and host != "localhost":
         print(f"  listening on {host} only", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except (KeyboardInterrupt, Shutdown) as exc:
-        print(f"nvmp: {exc or 'SIGINT'}: shutting down", file=sys.stderr, flush=True)
-    finally:
-        if app.output is not None and app.output.moving:
-            print("nvmp: parking the motion base before exit (a second signal leaves it now)", flush=True)
-        app.stop()
-    return 0

@@ -527,13 +527,19 @@ class Simulation:
     """All sessions of one server on one platform; `step` advances them all by one frame."""
 
     @staticmethod
-    def _record(session: Session, dofs: np.ndarray) -> None:
-        """Append a frame to the session's recording; a failing disk stops it, never the loop."""
+    def _record(session: Session, recorder: object, dofs: np.ndarray) -> None:
+        """Append a frame to the session's recording; a failing disk stops it, never the loop.
+
+        Called outside the session's lock: a slow disk's write must not hold up the GUI
+        callbacks that take that lock (some run on viser's event loop, which every tab shares)."""
         try:
-            session.recorder.add(dofs)
+            recorder.add(dofs)
         except (OSError, ValueError) as exc:
-            recorder, session.recorder = session.recorder, None
-            session.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
+            with session.lock:
+                if session.recorder is not recorder:
+                    return  # stopped meanwhile (Stop recording, a tab closing): nothing lost, nothing to say
+                session.recorder = None
+                session.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
             try:
                 recorder.stop()
             except (OSError, ValueError):
@@ -733,8 +739,9 @@ class Simulation:
             s.dof_rates = f.dof_rates[i]
             s.history.append(s.sim_time, f.rows[i])
             s.advance()
-            if s.recorder is not None:
-                self._record(s, f.shown[i])
+            recorder = s.recorder
+        if recorder is not None:
+            self._record(s, recorder, f.shown[i])
         return report
 
     # ---- containment ---------------------------------------------------------------------------
@@ -755,10 +762,11 @@ class Simulation:
                 # Its motion state broke a batched stage: back to the last pose it showed, at rest.
                 s.pose = (s.last.commanded if s.last is not None else p.park).copy()
                 s.velocity = np.zeros(6)
-            if s.mode in ("to_park", "rising"):
-                s.mode = "normal"
             s.machine_state = "keyboard"  # the failing source is let go: it cannot fail every frame
-            s.target = clamp_dofs(p, s.pose)
+            # On the pure-heave stretch between park and neutral (a new tab rising, a park) the
+            # session goes on along it: clamping its pose into the software range there would
+            # lift heave in one frame. Elsewhere it holds where it is.
+            s.target = p.neutral.copy() if s.bypass_limits else clamp_dofs(p, s.pose)
             s.speed = RETURN_SPEED
             s.notices.append(
                 f"the {state} input failed ({type(exc).__name__}: {exc}); the platform holds where it is "

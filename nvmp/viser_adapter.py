@@ -32,6 +32,8 @@ from viser.infra import _infra
 
 # ---- inbound limits per connection ------------------------------------------------------------
 READ_RATE, READ_BURST = 1000.0, 2000.0  # websocket messages read per second (file parts included)
+READ_BYTES, READ_BYTES_BURST = 16.0 * 2**20, 32.0 * 2**20  # and bytes: a 32 MB upload takes ~2 s
+MAX_MESSAGE = 2**20 + 2**16  # the largest message a browser sends: a 512 KiB upload part, framed
 DELIVER_RATE, DELIVER_BURST = 200.0, 400.0  # messages handed to viser per second, after coalescing
 MAX_PENDING = 256  # distinct undelivered messages before reading stops
 
@@ -47,14 +49,14 @@ class TokenBucket:
         self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
         self.stamp = now
 
-    def wait(self, now: float) -> float:
-        """Seconds until one event may pass (0: now)."""
+    def wait(self, now: float, amount: float = 1.0) -> float:
+        """Seconds until `amount` may pass (0: now)."""
         self._refill(now)
-        return 0.0 if self.tokens >= 1.0 else (1.0 - self.tokens) / self.rate
+        return 0.0 if self.tokens >= amount else (amount - self.tokens) / self.rate
 
-    def take(self, now: float) -> None:
+    def take(self, now: float, amount: float = 1.0) -> None:
         self._refill(now)
-        self.tokens -= 1.0
+        self.tokens -= amount
 
 
 _unique = itertools.count()
@@ -63,12 +65,16 @@ _unique = itertools.count()
 def coalesce_key(message: object) -> Hashable | None:
     """Messages with one key are merged, the newest winning; None: hand through unmerged.
 
-    A GUI update replaces an older one of the same control and properties (a slider's value, a
-    button's click: a flood of clicks is one click), a camera message the older camera. File
-    transfer parts go straight through: their bytes are counted by `guard_uploads`. Anything
-    else keeps its place and is never merged."""
+    A number (a slider's value) replaces an older one of the same control and property. A click
+    or a choice (a bool or a string: a button, a button group's option, a checkbox, a text box)
+    merges only with the same click or choice, so a flood of Export clicks is one click but
+    Stop then Play stays both. A camera message replaces the older camera. File transfer parts go
+    straight through: their bytes are counted by `guard_uploads`. Anything else keeps its place
+    and is never merged."""
     if isinstance(message, _messages.GuiUpdateMessage):
-        return ("gui", message.uuid, tuple(sorted(message.updates)))
+        values = message.updates if isinstance(message.updates, dict) else {}
+        events = tuple((k, v) for k, v in sorted(values.items()) if isinstance(v, bool | str))
+        return ("gui", message.uuid, tuple(sorted(values)), events)
     if isinstance(message, _messages.ViewerCameraMessage):
         return ("camera",)
     if isinstance(message, _messages.FileTransferStartUpload | _messages.FileTransferPart):
@@ -92,6 +98,7 @@ class InboundQueue:
             return
         if key in self.pending:
             self.merged += 1
+            del self.pending[key]  # the newest goes after what was sent before it
         elif not self.pending and self.bucket.wait(now) == 0.0:
             self.bucket.take(now)  # the usual case, a person's pace: no queue at all
             self.deliver(message)
@@ -113,7 +120,13 @@ class InboundQueue:
 async def _limited_consumer(websocket: object, handle_message: Callable, message_class: type) -> None:
     """viser's `_message_consumer`, with the limits of the module docstring."""
     loop_time = time.monotonic
+    # viser lets a message be 50 MiB (and websockets queues several): nothing a browser sends
+    # comes near MAX_MESSAGE, so a bigger one closes this connection alone (1009, too big).
+    protocol = getattr(websocket, "protocol", None)
+    if protocol is not None and hasattr(protocol, "max_message_size"):
+        protocol.max_message_size = MAX_MESSAGE
     reading = TokenBucket(READ_RATE, READ_BURST, loop_time())
+    reading_bytes = TokenBucket(READ_BYTES, READ_BYTES_BURST, loop_time())
     queue = InboundQueue(handle_message, loop_time())
     wake = asyncio.Event()
     room = asyncio.Event()
@@ -139,6 +152,10 @@ async def _limited_consumer(websocket: object, handle_message: Callable, message
                 await asyncio.sleep(wait)  # not reading: the sender's socket fills, not ours
             reading.take(loop_time())
             raw = await websocket.recv()
+            reading_bytes.take(loop_time(), len(raw))
+            wait = reading_bytes.wait(loop_time(), 0.0)  # in debt: wait before the next read
+            if wait > 0:
+                await asyncio.sleep(wait)
             message = message_class.deserialize(raw)
             queue.put(message, loop_time())
             if queue.pending:
@@ -180,25 +197,42 @@ def guard_uploads(client: viser.ClientHandle, limit: int, refuse: Callable[[str,
             refuse(str(state["filename"]), reason)
 
     def start(client_id: int, message: _messages.FileTransferStartUpload) -> None:
-        if message.transfer_uuid not in states:
+        transfer = message.transfer_uuid
+        if not isinstance(transfer, str) or transfer not in states:
             return
-        fits = math.ceil(message.size_bytes / UPLOAD_PART_BYTES) if message.size_bytes > 0 else 0
-        if message.size_bytes > limit:
-            drop(message.transfer_uuid, f"{message.size_bytes / 2**20:.1f} MB is over the {limit >> 20} MB limit")
-        elif message.size_bytes < 0 or not fits <= message.part_count <= fits + 1:
-            drop(message.transfer_uuid, "the upload's size and its number of parts do not agree")
+        size, parts = message.size_bytes, message.part_count
+        # Fail closed: viser checks no field's type, and a size that is not a number got past
+        # every comparison below (each raised) while viser kept the parts.
+        if type(size) is not int or type(parts) is not int:
+            drop(transfer, "the upload's size or part count is not a whole number")
+        elif size > limit:
+            drop(transfer, f"{size / 2**20:.1f} MB is over the {limit >> 20} MB limit")
+        elif size < 0 or not math.ceil(size / UPLOAD_PART_BYTES) <= parts <= math.ceil(size / UPLOAD_PART_BYTES) + 1:
+            drop(transfer, "the upload's size and its number of parts do not agree")
         else:
-            received[message.transfer_uuid] = 0
+            # One upload at a time per tab (a browser sends one file at a time): the bytes held
+            # for a tab are bounded by one limit, not by how many transfers it starts.
+            for older in [t for t in received if t != transfer]:
+                drop(older, "another upload started before it finished")
+            for stray in [t for t in states if t != transfer and t not in received]:
+                drop(stray, "another upload started before it finished")
+            received[transfer] = 0
 
     def part(client_id: int, message: _messages.FileTransferPart) -> None:
         transfer = message.transfer_uuid
+        if not isinstance(transfer, str):
+            return
         state = states.get(transfer)
         if state is None:
             received.pop(transfer, None)
             return
-        total = received.get(transfer, 0) + len(message.content)
+        content, index = message.content, message.part_index
+        if not isinstance(content, bytes | bytearray) or type(index) is not int:
+            drop(transfer, "a part of the upload is not bytes")
+            return
+        total = received.get(transfer, 0) + len(content)
         received[transfer] = total
-        if total > min(limit, int(state["total_bytes"])) or not 0 <= message.part_index < int(state["part_count"]):
+        if total > min(limit, int(state["total_bytes"])) or not 0 <= index < int(state["part_count"]):
             drop(transfer, "more data arrived than the upload declared")
 
     connection.register_handler(_messages.FileTransferStartUpload, start)

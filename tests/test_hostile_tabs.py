@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -10,6 +11,7 @@ import uuid
 import numpy as np
 import pytest
 from conftest import RawTab, free_port, wait_for
+from websockets.exceptions import ConnectionClosed
 
 from nvmp import Platform
 from nvmp.dofs import ROLL
@@ -155,3 +157,39 @@ def test_a_closed_tab_lets_go_of_its_ride_and_history_at_once(app, tmp_path):
     tab.close()
     wait_for(lambda: session.playback is None, what="the session to be freed")
     assert session.history.capacity <= 60
+
+
+@pytest.mark.parametrize("size", ["1200", None, "abc", 1.5e6, [1]], ids=repr)
+def test_an_upload_whose_size_is_not_a_number_holds_nothing(app, size):
+    """viser coerces a message's fields or drops the connection; either way no part is kept."""
+    tab, view = connect(app)
+    states = view.client.gui._current_file_upload_states
+    try:
+        with contextlib.suppress(ConnectionClosed):  # viser closes a tab whose message it cannot read
+            transfer = start_upload(tab, view, size, 100_000)
+            for i in range(20):
+                send_part(tab, view, transfer, i, os.urandom(2**19))
+        time.sleep(0.5)
+        assert not states
+    finally:
+        tab.close()
+    other, _ = connect(app)  # the server goes on
+    other.close()
+
+
+def test_a_tab_has_one_upload_in_flight_however_many_it_starts(app):
+    tab, view = connect(app)
+    states = view.client.gui._current_file_upload_states
+    try:
+        before = rss_mb()
+        part = os.urandom(2**19)
+        transfers = [start_upload(tab, view, 32 * 2**20 - 1, 64, name=f"t{i}.csv") for i in range(30)]
+        for transfer in transfers:  # 30 plausible 32 MB uploads, each all but complete
+            for i in range(63):
+                send_part(tab, view, transfer, i, part)
+        wait_for(lambda: sum("another upload started" in n for n in tab.notifications) >= 29, what="the drops")
+        time.sleep(0.5)
+        assert list(states) == [transfers[-1]]  # the last one only, still arriving
+        assert rss_mb() - before < 100  # 30 x 31.5 MB held before
+    finally:
+        tab.close()

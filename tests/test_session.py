@@ -348,3 +348,32 @@ def test_playback_refuses_non_finite_speed_and_seek():
     assert p.position == 0.0 and p.speed == 1.0
     with pytest.raises(ValueError):
         Playback(np.zeros((10, 6)), rate_hz=float("inf"))
+
+
+@pytest.mark.parametrize("reset", [False, True], ids=["input failed", "stage failed"])
+def test_a_fault_while_rising_never_lifts_heave_in_one_frame(reset):
+    """A new tab rises from park by pure heave, below the heave software range: a fault there
+    once switched it to the full pipeline, whose clamp lifted heave 31 mm in one frame."""
+    sim = Simulation(P)
+    s = sim.add()
+    settle(sim, 8)
+    assert s.mode == "rising" and s.pose[HEAVE] < P.dof_min[HEAVE]
+
+    class Broken:
+        label = "broken"
+
+        def follow(self, pose):
+            raise RuntimeError("boom")
+
+    if reset:
+        s.velocity = np.full(6, np.nan)
+    else:
+        s.network, s._machine_state = Broken(), "network"
+    heave = [s.pose[HEAVE]]
+    for _ in range(400):
+        sim.step()
+        heave.append(s.pose[HEAVE])
+    steps = np.abs(np.diff(heave))
+    assert steps.max() <= P.velocity_max[HEAVE] * DT * 1.0001  # never faster than the limit
+    assert s.mode == "normal" and s.pose[HEAVE] == pytest.approx(P.neutral[HEAVE])
+    assert sim.faults == 1

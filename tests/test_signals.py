@@ -91,3 +91,31 @@ def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
     assert parks and parks[0] - sent < 1.0  # the first PARK left at once
     assert fake.state == IDLE and words[-1] == PARK  # parked, and nothing after the PARKs
     assert seconds < 10
+
+
+def test_a_second_signal_while_shutting_down_still_parks_first_and_completes_the_recording(tmp_path):
+    fake = FakeBase(engage_packets=5, park_packets=3)
+    host, udp = fake.address
+    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", "t0ken-for-tests")
+    tab = RawTab(port, decode=True)
+    try:
+        tab.set("Start recording", True)
+        tab.set("Operator token", "t0ken-for-tests")
+        time.sleep(0.3)
+        tab.set("Arm: send this platform to the motion base", True)
+        wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
+        sent = time.perf_counter()
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.02)
+        seconds, err = stop(proc, signal.SIGHUP)  # impatient: a second one 20 ms later
+        parks = [t for t, (w, _) in zip(fake.times, fake.received(), strict=False) if w == PARK and t >= sent]
+    finally:
+        tab.close()
+        fake.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert parks and parks[0] - sent < 0.5  # the first PARK before anything else
+    (path,) = tmp_path.glob("nvmp-*.csv")
+    frames = int(re.search(r"recording completed: .*\((\d+) frames\)", err).group(1))
+    rows = [line for line in path.read_text().splitlines() if not line.startswith("#")][1:]
+    assert frames > 30 and len(rows) == frames
+    assert seconds < 10
