@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import threading
 
 _libc: ctypes.CDLL | None | bool = None
@@ -18,9 +17,8 @@ def _lib() -> ctypes.CDLL | None:
     global _libc
     with _lock:
         if _libc is None:
-            name = ctypes.util.find_library("c")
             try:
-                _libc = ctypes.CDLL(name) if name else False
+                _libc = ctypes.CDLL(None)  # this process's own symbols: libc's, where it is glibc
             except OSError:
                 _libc = False
     return _libc or None

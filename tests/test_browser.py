@@ -7,12 +7,12 @@ README's test command installs it.
 
 import io
 import os
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_port, wait_for
 from PIL import Image
 
 from nvmp import Platform
@@ -37,22 +37,6 @@ SHOTS = Path(os.environ.get("NVMP_SCREENSHOTS", "/tmp/nvmp-screenshots"))
 # The server's joystick backend: scripted, so tests plug, move and unplug devices
 # (tests/test_joystick_pygame.py covers the real pygame/SDL backend).
 JOYSTICKS = ScriptedBackend()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout=20.0, what="condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
