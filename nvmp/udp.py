@@ -57,6 +57,18 @@ _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY = socket.CMSG_SPACE(4) + socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
+def _enable(sock: socket.socket, option: int | None) -> bool:
+    """Turn on a SOL_SOCKET ancillary-data option (drop counts, arrival stamps) where the system
+    has it; False where it does not."""
+    if option is None or not _ANCILLARY:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, option, 1)
+    except OSError:
+        return False
+    return True
+
+
 class _Counters:
     """Counters written by one thread and read by others (a lock keeps the snapshot consistent)."""
 
@@ -126,19 +138,8 @@ class UdpEndpoint:
             self._sock.close()
             raise
         self._sock.setblocking(False)
-        self._drops = self._stamps = False
-        if _RXQ_OVFL is not None and _ANCILLARY:
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, _RXQ_OVFL, 1)
-                self._drops = True
-            except OSError:
-                pass
-        if timed and _TIMESTAMPNS is not None and _ANCILLARY:
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, _TIMESTAMPNS, 1)
-                self._stamps = True
-            except OSError:
-                pass
+        self._drops = _enable(self._sock, _RXQ_OVFL)
+        self._stamps = timed and _enable(self._sock, _TIMESTAMPNS)
         # Held from each receive until its handler returns: `caught_up()` can tell "nothing is
         # waiting" from "one datagram is in this thread's hands".
         self._delivering = threading.Lock()
@@ -278,13 +279,8 @@ class UdpSender:
         self._sock.setblocking(False)
         self.peer: tuple[str, int] = self._sock.getpeername()[:2]  # kept: still known once closed
         self.counters = _Counters("sent", "send_errors", "received", "oversize", "receive_errors", "kernel_drops")
-        self._drops = False  # the base's replies the kernel dropped (buffer full: this side stalled)
-        if _RXQ_OVFL is not None and _ANCILLARY:
-            try:
-                self._sock.setsockopt(socket.SOL_SOCKET, _RXQ_OVFL, 1)
-                self._drops = True
-            except OSError:
-                pass
+        # The base's replies the kernel dropped (buffer full: this side stalled).
+        self._drops = _enable(self._sock, _RXQ_OVFL)
 
     def send(self, data: bytes) -> bool:
         try:
