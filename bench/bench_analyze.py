@@ -42,11 +42,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from nvmp import Platform  # noqa: E402
-from nvmp.analysis import CHUNK, _dynamics_summary, _envelope, analyze  # noqa: E402
-from nvmp.limits import clamp_dofs  # noqa: E402
-from nvmp.ride import decode_binary  # noqa: E402
-from nvmp.scaling import scale  # noqa: E402
+from nvmp import Platform, default_platform  # noqa: E402
+from nvmp.analysis.analysis import CHUNK, _dynamics_summary, _envelope, analyze  # noqa: E402
+from nvmp.core.limits import clamp_dofs  # noqa: E402
+from nvmp.core.scaling import scale  # noqa: E402
+from nvmp.formats.ride import decode_binary  # noqa: E402
 
 SEED_RIDE = ROOT / "rides" / "daytona.ride"
 
@@ -110,7 +110,7 @@ def same(a: dict, b: dict) -> bool:
 def cli_run(path: Path) -> tuple[float, float, int]:
     """(wall s, peak RSS MB of the child, exit status) of `nvmp analyze path`."""
     exe = Path(sys.executable).with_name("nvmp")
-    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "nvmp.cli"]
+    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "nvmp.cli.cli"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t = time.perf_counter()
     done = subprocess.run([*argv, "analyze", str(path), "--no-progress"], capture_output=True, text=True)
@@ -129,7 +129,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.quick:
         args.mb, args.compare_mb = 10.0, 2.0
-    platform = Platform.default()
+    platform = default_platform()
 
     data = make_ride(args.compare_mb)
     ride = decode_binary(data, platform)

@@ -23,7 +23,7 @@ Another checkout (e.g. one made with `git worktree add /tmp/nvmp-before 01c00e9`
 
     python bench/bench_attack.py flood-slider --pythonpath /tmp/nvmp-before
 
-runs `<venv python> -m nvmp.cli serve ...` with PYTHONPATH=/tmp/nvmp-before, so that checkout's
+runs `<venv python> -m nvmp.cli.cli serve ...` with PYTHONPATH=/tmp/nvmp-before, so that checkout's
 `nvmp` package (and its rides/) is what serves; this harness and its websocket clients stay the
 same. --server-cmd replaces the whole command ({port}, {python} and {nvmp} are substituted;
 scenario flags such as --moog-output are appended to it).
@@ -94,10 +94,10 @@ REPO = BENCH.parent
 VENV_PYTHON = REPO / ".venv" / "bin" / "python"
 VENV_NVMP = REPO / ".venv" / "bin" / "nvmp"
 DEFAULT_SERVER_CMD = "{nvmp} serve --host 127.0.0.1 --port {port} --demo --no-joystick"
-MODULE_SERVER_CMD = "{python} -m nvmp.cli serve --host 127.0.0.1 --port {port} --demo --no-joystick"
+MODULE_SERVER_CMD = "{python} -m nvmp.cli.cli serve --host 127.0.0.1 --port {port} --demo --no-joystick"
 TOKEN = "bench-attack-token"
 UPLOAD_CHUNK = 512 * 1024  # viser's UploadButton.tsx
-UPLOAD_LIMIT = 32 * 2**20  # nvmp/gui.py UPLOAD_LIMIT
+UPLOAD_LIMIT = 32 * 2**20  # nvmp/web/gui.py UPLOAD_LIMIT
 
 # Moog command words (tests/moog_test_peer.py, from the documented layout)
 PARK, NEW_POSITION = 210, 130

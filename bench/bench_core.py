@@ -41,9 +41,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 import nvmp
-from nvmp import Platform, kinematics
-from nvmp.limits import LEG_TOLERANCE
-from nvmp.scaling import CYCLE_BUDGET, MLIMIT, scale
+from nvmp import Platform, default_platform
+from nvmp.core import kinematics
+from nvmp.core.limits import LEG_TOLERANCE
+from nvmp.core.scaling import CYCLE_BUDGET, MLIMIT, scale
 
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 RATE_HZ = 60
@@ -385,9 +386,9 @@ def bench_ride(p: Platform, frames: int, loop_frames: int, rows: list[Row], info
 
 def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> None:
     """Leg forces along a ride (what `nvmp analyze` adds) and per 60 Hz tick for 30 tabs."""
-    from nvmp.analysis import analyze
-    from nvmp.dynamics import frame_dynamics, sampled_rates, solve_dynamics
-    from nvmp.kinematics import positions
+    from nvmp.analysis.analysis import analyze
+    from nvmp.core.dynamics import frame_dynamics, sampled_rates, solve_dynamics
+    from nvmp.core.kinematics import positions
 
     log(f"dynamics: {frames:,} frames and the live loop's 30 platforms ...")
     ride = synthetic_ride(p, frames)
@@ -416,8 +417,8 @@ def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> Non
     )  # fmt: skip
     # What one chart update costs the tick (plot_panel.refresh without viser): the 20 s window
     # of the columns the DOFs chart draws, decimated to 120 samples, as uPlot arrays.
-    from nvmp.charts import chart_arrays, chart_specs
-    from nvmp.telemetry import WIDTH, History, decimate
+    from nvmp.sim.telemetry import WIDTH, History, decimate
+    from nvmp.web.charts import chart_arrays, chart_specs
 
     history = History()
     for i, row in enumerate(rng.normal(size=(3600, WIDTH))):
@@ -439,7 +440,7 @@ def bench_dynamics(p: Platform, frames: int, rows: list[Row], info: dict) -> Non
             key="chart_us")
     )  # fmt: skip
 
-    from nvmp.ride import Ride, decode_binary, encode_binary
+    from nvmp.formats.ride import Ride, decode_binary, encode_binary
 
     data = encode_binary(Ride(ride), p)
     t_decode = best_seconds(lambda: decode_binary(data, p), 3)
@@ -558,7 +559,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     k = 10 if args.quick else 1
     start = time.perf_counter()
-    p = Platform.default()
+    p = default_platform()
     rows: list[Row] = []
     info: dict = {}
     bench_batch_ik(p, n=1_000_000 // k, sample=2_000 // k, rows=rows, info=info)

@@ -28,9 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from nvmp.network import MoogBaseService, NetworkRoles  # noqa: E402
-from nvmp.platform import Platform  # noqa: E402
-from nvmp.session import Session, Simulation  # noqa: E402
+from nvmp.formats.platform_file import default_platform
+from nvmp.io.network import MoogBaseService, NetworkRoles  # noqa: E402
+from nvmp.sim.session import Session, Simulation  # noqa: E402
 
 CMD = struct.Struct(">I6fI")
 NEUTRAL = (0.0, 0.0, -0.2286, 0.0, 0.0, 0.0)
@@ -75,7 +75,7 @@ def stream(address: tuple[str, int], seconds: float) -> None:
 
 
 def run_phase(label: str, seconds: float, traffic: str) -> dict:
-    p = Platform.default()
+    p = default_platform()
     base = MoogBaseService(p, port=0, engage_delay=0.2)
     roles = NetworkRoles(moog_base=base)
     sim = Simulation(p)

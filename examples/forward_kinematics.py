@@ -1,6 +1,6 @@
 """Forward kinematics: pose -> leg lengths -> pose, and what happens with impossible lengths.
 
-`nvmp.kinematics.forward` returns a ForwardKinematics result (pose, converged, iterations,
+`nvmp.core.kinematics.forward` returns a ForwardKinematics result (pose, converged, iterations,
 residual, reason) per row and never raises; `Platform.forward` returns the poses and raises
 ForwardKinematicsError if any row has no trustworthy pose.
 
@@ -9,9 +9,10 @@ Run: python examples/forward_kinematics.py
 
 import numpy as np
 
-from nvmp import ForwardKinematicsError, Platform, kinematics
+from nvmp import ForwardKinematicsError, default_platform
+from nvmp.core import kinematics
 
-platform = Platform.default()
+platform = default_platform()
 pose = np.array([-0.175, 0.035, 0.148, 0.251, 0.035, -0.013])  # Table 2 #1 (rad, m)
 lengths = platform.leg_lengths(pose)
 back = platform.forward(lengths, guess=pose + 0.001)  # warm start, as from the previous frame

@@ -9,9 +9,9 @@ Run: python examples/ik_single_pose.py
 
 import numpy as np
 
-from nvmp import DOF_NAMES, Platform
+from nvmp import DOF_NAMES, default_platform
 
-platform = Platform.default()
+platform = default_platform()
 table2 = np.array(
     [
         [-0.175, 0.035, 0.148, 0.251, 0.035, -0.013],

@@ -3,11 +3,11 @@
 Run: .venv/bin/python examples/joystick_mapping.py
 """
 
-from nvmp import Platform
-from nvmp.dofs import DOF_NAMES
-from nvmp.joystick_mapping import PRESETS, JoystickCommand, dumps_mapping
+from nvmp import default_platform
+from nvmp.core.dofs import DOF_NAMES
+from nvmp.formats.joystick_mapping import PRESETS, JoystickCommand, dumps_mapping
 
-platform = Platform.default()
+platform = default_platform()
 wheel = PRESETS["Wheel and pedals"]
 command = JoystickCommand(platform, wheel)
 # Steering half right, throttle fully pressed, brake released (pedals rest at -1).

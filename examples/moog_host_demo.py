@@ -12,17 +12,17 @@ import math
 import threading
 import time
 
-from nvmp import Platform
-from nvmp import moog_interface as mi
-from nvmp.moog_base import VirtualMoogBase
-from nvmp.moog_host import MoogHost
-from nvmp.udp import UdpEndpoint, UdpSender
+from nvmp import default_platform
+from nvmp.formats import moog_interface as mi
+from nvmp.io.udp import UdpEndpoint, UdpSender
+from nvmp.sim.moog_base import VirtualMoogBase
+from nvmp.sim.moog_host import MoogHost
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--seconds", type=float, default=4.0, help="how long to stream before parking")
 args = parser.parse_args()
 
-platform = Platform.default()
+platform = default_platform()
 base = VirtualMoogBase(platform, engage_delay=1.0)
 lock = threading.Lock()
 

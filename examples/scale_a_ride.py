@@ -10,10 +10,10 @@ Run: python examples/scale_a_ride.py
 
 import numpy as np
 
-from nvmp import Platform
-from nvmp.scaling import scale
+from nvmp import default_platform
+from nvmp.core.scaling import scale
 
-platform = Platform.default()
+platform = default_platform()
 rng = np.random.default_rng(7)
 t = np.arange(2 * 60 * 60) / 60.0  # 2 minutes of 1/60 s frames
 half_range = (platform.dof_max - platform.dof_min) / 2

@@ -1,6 +1,6 @@
 """Send NVMP network frames of a gentle sine to a platform in the "network" machine state.
 
-Each datagram is one 32-byte frame (nvmp/net_frames.py documents it byte by byte): magic "NVMP",
+Each datagram is one 32-byte frame (nvmp/formats/net_frames.py documents it byte by byte): magic "NVMP",
 a uint32 sequence number, six float32 DOFs in NVMP's order roll, pitch, yaw (rad), heave, surge,
 sway (m), heave from the settled pose. The platform follows the frames within its limits.
 
@@ -12,8 +12,8 @@ import math
 import socket
 import time
 
-from nvmp import Platform
-from nvmp.net_frames import encode_frame
+from nvmp import default_platform
+from nvmp.formats.net_frames import encode_frame
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("port", type=int)
@@ -22,7 +22,7 @@ parser.add_argument("--seconds", type=float, default=10.0)
 parser.add_argument("--rate", type=float, default=60.0)
 args = parser.parse_args()
 
-neutral = Platform.default().neutral
+neutral = default_platform().neutral
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 start = time.monotonic()
 frames = 0

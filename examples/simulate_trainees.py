@@ -4,11 +4,11 @@ One trainee presses `p` (pitch +0.05 rad); the other asks for a 0.25 m surge, be
 DOF scaling brings it back inside. Run: python examples/simulate_trainees.py
 """
 
-from nvmp import Platform
-from nvmp.dofs import PITCH, SURGE
-from nvmp.session import Simulation
+from nvmp import default_platform
+from nvmp.core.dofs import PITCH, SURGE
+from nvmp.sim.session import Simulation
 
-platform = Platform.default()
+platform = default_platform()
 simulation = Simulation(platform)
 alice, bob = simulation.add(), simulation.add()
 for _ in range(120):  # 2 s: both platforms rise from park to neutral

@@ -4,9 +4,18 @@ The numerical core (geometry, kinematics, limits, scaling) is plain functions ov
 see docs/ARCHITECTURE.md. DOF order everywhere: roll, pitch, yaw (rad), heave, surge, sway (m).
 """
 
-from nvmp.dofs import DOF_NAMES, DOF_UNITS
-from nvmp.platform import ForwardKinematicsError, Platform
-from nvmp.platform_file import PlatformFileError
+from nvmp.core.dofs import DOF_NAMES, DOF_UNITS
+from nvmp.core.platform import ForwardKinematicsError, Platform
+from nvmp.formats.platform_file import PlatformFileError, default_platform, load_platform, save_platform
 
-__all__ = ["DOF_NAMES", "DOF_UNITS", "ForwardKinematicsError", "Platform", "PlatformFileError"]
+__all__ = [
+    "DOF_NAMES",
+    "DOF_UNITS",
+    "ForwardKinematicsError",
+    "Platform",
+    "PlatformFileError",
+    "default_platform",
+    "load_platform",
+    "save_platform",
+]
 __version__ = "0.1.0"

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nvmp.platform import Platform
-from nvmp.platform_file import dumps_platform
-from nvmp.scaling import scale
+from nvmp.core.platform import Platform
+from nvmp.core.scaling import scale
+from nvmp.formats.platform_file import dumps_platform
 
 G = 9.80665
 LEG_MIN, LEG_MAX = 0.739, 1.019
@@ -204,7 +204,7 @@ Sources ([S] stated, [D] derived, [A] assumed; see ../shared/reference/domain.md
 - legs A-F counter-clockwise seen from above; A is the leg whose base joint comes first
   counter-clockwise from the front (+X) [A].
 - dynamics: Moog publishes no mass data, so every value is assumed [A], reasoned in
-  nvmp/dynamics.py: flying frame 150 kg, payload (cabin + rider) 400 kg with its COM 0.6 m above
+  nvmp/core/dynamics.py: flying frame 150 kg, payload (cabin + rider) 400 kg with its COM 0.6 m above
   the joint plane, rider head 1.1 m above it, leg force limits -10/+10 kN (+ pushes)."""
 
 

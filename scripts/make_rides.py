@@ -1,6 +1,6 @@
 """Make the sample rides in rides/: three synthetic stand-ins for the paper's proprietary Moog rides.
 
-Each ride is `nvmp.ride_synth.synthesize(Platform.default(), kind, seconds, seed)` at 60 Hz (the
+Each ride is `nvmp.analysis.ride_synth.synthesize(default_platform(), kind, seconds, seed)` at 60 Hz (the
 models are documented there), written with NVMP's ride writer both as CSV (rides/<name>.csv) and as
 a Moog-style 16-bit binary file (rides/<name>.ride, default layout: no header, big-endian, Moog
 channel order roll, pitch, heave, surge, yaw, sway). The seeds are fixed: for each kind, of seeds
@@ -22,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from nvmp.dofs import DOF_NAMES
-from nvmp.platform import Platform
-from nvmp.ride import Ride, write_ride
-from nvmp.ride_synth import synthesize
-from nvmp.scaling import scale
+from nvmp.analysis.ride_synth import synthesize
+from nvmp.core.dofs import DOF_NAMES
+from nvmp.core.platform import Platform
+from nvmp.core.scaling import scale
+from nvmp.formats.platform_file import default_platform
+from nvmp.formats.ride import Ride, write_ride
 
 RIDES_DIR = Path(__file__).resolve().parent.parent / "rides"
 RATE_HZ = 60.0
@@ -36,7 +37,7 @@ FORMATS = (".csv", ".ride")
 @dataclass(frozen=True)
 class RideSpec:
     name: str  # file stem in rides/
-    kind: str  # nvmp.ride_synth kind
+    kind: str  # nvmp.analysis.ride_synth kind
     seconds: float
     seed: int
     title: str
@@ -116,7 +117,7 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="exit 1 if the files in rides/ differ")
     args = parser.parse_args()
 
-    platform = Platform.default()
+    platform = default_platform()
     stale: list[str] = []
     rows = []
     for spec in RIDES:

@@ -1,4 +1,4 @@
-"""Ride analysis (nvmp.analysis) and `nvmp analyze` (nvmp.ride_commands) with real numbers."""
+"""Ride analysis (nvmp.analysis.analysis) and `nvmp analyze` (nvmp.cli.ride_commands) with real numbers."""
 
 import argparse
 import io
@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp.analysis import (
+from nvmp import Platform, default_platform, save_platform
+from nvmp.analysis.analysis import (
     RideAnalysis,
     analyze,
     envelope_exceedances,
@@ -20,11 +20,11 @@ from nvmp.analysis import (
     paper_number,
     plot_analysis,
 )
-from nvmp.dofs import HEAVE, ROLL, SURGE
-from nvmp.dynamics import leg_forces
-from nvmp.scaling import heuristic_trace, scale
+from nvmp.core.dofs import HEAVE, ROLL, SURGE
+from nvmp.core.dynamics import leg_forces
+from nvmp.core.scaling import heuristic_trace, scale
 
-P = Platform.default()
+P = default_platform()
 G = 9.80665
 C, D = 2, 3  # legs C and D: the back pair, stretched by a forward surge
 
@@ -287,7 +287,7 @@ def test_dynamics_of_a_heave_sinusoid():
 
 
 def test_frames_beyond_the_force_limits():
-    from nvmp.dynamics import Dynamics
+    from nvmp.core.dynamics import Dynamics
 
     fields = {f: getattr(P, f) for f, spec in Platform.__dataclass_fields__.items() if spec.init}
     weak = Platform(**{**fields, "dynamics": Dynamics(force_min=-1000.0, force_max=1000.0)})
@@ -423,7 +423,7 @@ def test_analyze_never_crashes_and_counts_are_frames(u, chunk, rate):
 
 # ---- `nvmp analyze` ----------------------------------------------------------------------------
 def parser(with_json=True):
-    from nvmp.ride_commands import add_analyze_parser
+    from nvmp.cli.ride_commands import add_analyze_parser
 
     main = argparse.ArgumentParser(prog="nvmp")
     sub = main.add_subparsers(dest="command", required=True)
@@ -444,7 +444,7 @@ def run(capsys, *argv, with_json=True):
 
 @pytest.fixture
 def rides(tmp_path):
-    ride_mod = pytest.importorskip("nvmp.ride")
+    ride_mod = pytest.importorskip("nvmp.formats.ride")
     paths = {}
     for name, dofs in (("surge", surge_ride()), ("gentle", legal_ride())):
         path = tmp_path / f"{name}.csv"  # CSV is exact, so the numbers are the ones above
@@ -517,7 +517,7 @@ def test_cli_dynamics_of_a_sample_ride(capsys):
 
 def test_cli_force_limits_in_the_text(capsys, rides, tmp_path):
     low = tmp_path / "low.toml"
-    P.save(low)
+    save_platform(P, low)
     low.write_text(low.read_text().replace("leg_force = [-10000.0, 10000.0]", "leg_force = [-500.0, 500.0]"))
     code, out, _ = run(capsys, rides["gentle"], "--platform", str(low))
     assert code == 0 and "beyond the leg force limits: 600 frames (A 600, B 600" in out and "first frame 0" in out
@@ -572,7 +572,7 @@ class FakeTTY(io.StringIO):
 
 
 def test_cli_progress_bar_only_on_a_terminal_for_long_rides(capsys, monkeypatch, tmp_path):
-    ride_mod = pytest.importorskip("nvmp.ride")
+    ride_mod = pytest.importorskip("nvmp.formats.ride")
     long = tmp_path / "long.ride"
     ride_mod.write_ride(long, ride_mod.Ride(still(60_000), 60.0, "long"), P)
     tty = FakeTTY()
@@ -596,7 +596,7 @@ def test_cli_progress_bar_only_on_a_terminal_for_long_rides(capsys, monkeypatch,
 # ---- chunked analysis: the same figures as the whole ride at once (issue 11, item 3) ------------
 def whole_ride_reference(ride: np.ndarray, rate: float, pose: np.ndarray) -> dict:
     """The envelope and dynamics fields computed over the whole arrays at once (the pre-chunking path)."""
-    from nvmp.analysis import _dynamics_summary, _envelope
+    from nvmp.analysis.analysis import _dynamics_summary, _envelope
 
     return {**_envelope(P, ride, rate), **_dynamics_summary(P, pose, rate)}
 
@@ -688,7 +688,7 @@ def test_report_tells_scaling_jumps_from_the_ride_itself(capsys):
 
 
 def test_a_legal_ride_says_the_scaling_changes_nothing(capsys, tmp_path):
-    from nvmp import ride as ride_mod
+    from nvmp.formats import ride as ride_mod
 
     path = tmp_path / "gentle.csv"
     ride_mod.write_ride(path, ride_mod.Ride(legal_ride(), 60.0, "gentle"), P)

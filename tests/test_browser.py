@@ -15,12 +15,12 @@ import pytest
 from conftest import free_port, wait_for
 from PIL import Image
 
-from nvmp import Platform
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE
-from nvmp.joystick_device import ScriptedBackend
-from nvmp.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
-from nvmp.server import App, ServeError
-from nvmp.session import DEFAULT_STEP_RAD
+from nvmp import default_platform
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE
+from nvmp.formats.joystick_device import ScriptedBackend
+from nvmp.sim.session import DEFAULT_STEP_RAD
+from nvmp.web.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
+from nvmp.web.server import App, ServeError
 
 CHROMIUM = Path(os.environ.get("NVMP_CHROMIUM", "/usr/bin/chromium"))
 ARGS = [
@@ -43,7 +43,7 @@ JOYSTICKS = ScriptedBackend()
 def app(tmp_path_factory):
     recordings = tmp_path_factory.mktemp("recordings")
     server = App(
-        Platform.default(), "127.0.0.1", free_port(), verbose=False, recordings=recordings, joystick=lambda: JOYSTICKS
+        default_platform(), "127.0.0.1", free_port(), verbose=False, recordings=recordings, joystick=lambda: JOYSTICKS
     )
     yield server
     server.stop()
@@ -110,7 +110,7 @@ class Trainee:
         self.page.locator('[role="option"]', has_text=option).first.click(timeout=timeout * 1000)
 
     def slider_input(self, label):
-        """The number box of the slider labelled `label` (nvmp/gui.py NumberBox: a text box in the
+        """The number box of the slider labelled `label` (nvmp/web/gui.py NumberBox: a text box in the
         slider's form; the slider's own box is hidden)."""
         target = self.page.locator(f'label:text-is("{label}")').get_attribute("for")
         return self.page.locator(f'form:has([id="{target}"])').locator("input:not([type=hidden]):visible")
@@ -124,7 +124,7 @@ class Trainee:
         shown = []
         for ch in text:
             self.page.keyboard.type(ch, delay=120)
-            shown.append(box.input_value().rstrip(" "))  # the focus mark: a trailing space (nvmp/gui.py)
+            shown.append(box.input_value().rstrip(" "))  # the focus mark: a trailing space (nvmp/web/gui.py)
         time.sleep(0.3)
         if finish == "Enter":
             self.page.keyboard.press("Enter")
@@ -176,7 +176,7 @@ def test_page_shows_the_platform_on_the_default_blue(trainee):
     trainee.settle()
     image = trainee.wait_for_background(BACKGROUND_BLUE, "neutral.png")
     assert fraction_near(image, BACKGROUND_BLUE) > 0.3
-    np.testing.assert_allclose(trainee.session.last.dofs, Platform.default().neutral, atol=1e-9)
+    np.testing.assert_allclose(trainee.session.last.dofs, default_platform().neutral, atol=1e-9)
     # The share button (a public tunnel on any tab's request) is hidden.
     assert trainee.page.locator("text=Share").count() == 0
 
@@ -202,7 +202,7 @@ def test_slider_value_moves_the_platform_and_a_violation_turns_the_background_re
     wait_for(lambda: trainee.session.target[SURGE] == pytest.approx(0.25), 5, "the surge input")
     trainee.settle()
     report = trainee.session.last
-    assert report.violated and report.danger and Platform.default().is_legal(report.dofs)
+    assert report.violated and report.danger and default_platform().is_legal(report.dofs)
     assert 0.18 < report.dofs[SURGE] < 0.2  # scaled down from 0.25 by the heuristic
     image = trainee.wait_for_background(BACKGROUND_DANGER, "violation.png")
     assert fraction_near(image, BACKGROUND_DANGER) > 0.3 and fraction_near(image, BACKGROUND_BLUE) < 0.05
@@ -258,7 +258,7 @@ def test_two_tabs_are_independent(app, browser):
 
 def test_busy_port_is_an_error(app):
     with pytest.raises(ServeError, match="cannot listen"):
-        App(Platform.default(), "127.0.0.1", app.port, verbose=False, joystick=None)
+        App(default_platform(), "127.0.0.1", app.port, verbose=False, joystick=None)
 
 
 def test_share_requests_are_refused_server_side(app):
@@ -266,10 +266,10 @@ def test_share_requests_are_refused_server_side(app):
 
 
 def ride_csv(tmp_path, name="wiggle", seconds=3.0):
-    from nvmp.ride import Ride, encode_csv
+    from nvmp.formats.ride import Ride, encode_csv
 
     t = np.arange(0, seconds, 1 / 60)
-    dofs = np.tile(Platform.default().neutral, (len(t), 1))
+    dofs = np.tile(default_platform().neutral, (len(t), 1))
     dofs[:, 0] = 0.15 * np.sin(2 * np.pi * t / seconds)
     path = tmp_path / f"{name}.csv"
     path.write_text(encode_csv(Ride(dofs, 60.0, name)))
@@ -321,7 +321,7 @@ def test_bad_uploads_get_one_clear_message(trainee, tmp_path):
 
 
 def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neutral(trainee):
-    p = Platform.default()
+    p = default_platform()
     trainee.settle()
     trainee.page.get_by_text("Joystick", exact=True).click()  # open the folder
     trainee.page.wait_for_selector("text=No joystick found", timeout=10_000)
@@ -413,7 +413,7 @@ def networked(tmp_path_factory):
 
     fake = FakeBase(engage_packets=5, park_packets=3)
     server = App(
-        Platform.default(), "127.0.0.1", free_port(), verbose=False, joystick=None, charts="off",
+        default_platform(), "127.0.0.1", free_port(), verbose=False, joystick=None, charts="off",
         moog_port=0, net_port=0, engage_delay=0.3, moog_output=fake.address, operator_token="op-secret",
     )  # fmt: skip
     # The test's host polls every 50 ms between page actions; with the browser sharing two cores,
@@ -510,7 +510,7 @@ def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeyp
     # Blur applies too; out of range is clamped to the exact software limit; junk is refused.
     calls.clear()
     trainee.type_number("pitch (rad)", "0.9", finish="blur")
-    limit = float(Platform.default().dof_max[PITCH])
+    limit = float(default_platform().dof_max[PITCH])
     wait_for(lambda: s.target[PITCH] == pytest.approx(limit), 5, "blur to apply the pitch")
     assert calls == [(PITCH, limit)]
     wait_for(
@@ -530,10 +530,10 @@ def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeyp
 def playing(browser):
     """A server like `nvmp serve --play`: every tab is offered the demo ride, playing on a loop from
     a different moment per tab."""
-    from nvmp.ride import read_ride
-    from nvmp.server import DEMO_RIDE
+    from nvmp.formats.ride import read_ride
+    from nvmp.web.server import DEMO_RIDE
 
-    platform = Platform.default()
+    platform = default_platform()
     server = App(
         platform, "127.0.0.1", free_port(), verbose=False, joystick=None, charts="corner",
         ride=read_ride(DEMO_RIDE, platform), play=True,

@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp import Platform
-from nvmp.cli import main
-from nvmp.csv_rows import RowsError, parse_rows
+from nvmp import default_platform, save_platform
+from nvmp.cli.cli import main
+from nvmp.formats.csv_rows import RowsError, parse_rows
 
-P = Platform.default()
+P = default_platform()
 TABLE2_CSV = "roll,pitch,yaw,heave,surge,sway\n-.175,.035,.148,.251,.035,-.013\n.131,-.105,-.218,.260,-.092,.006\n"
 
 
@@ -39,7 +39,7 @@ def test_platform_json(capsys):
 
 def test_platform_text_and_user_file(capsys, tmp_path):
     path = tmp_path / "mine.toml"
-    P.save(path)
+    save_platform(P, path)
     code, out, _ = run(capsys, "platform", "--platform", str(path))
     assert code == 0 and "legs 0.7390 .. 1.0190 m" in out and "neutral leg lengths" in out
 
@@ -177,7 +177,7 @@ def test_analyze_a_sample_ride_with_its_dynamics(capsys):
 )
 def test_serve_network_options_are_checked(args, message):
     result = subprocess.run(
-        [sys.executable, "-m", "nvmp.cli", "serve", *args], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "nvmp.cli.cli", "serve", *args], capture_output=True, text=True, timeout=60
     )
     assert result.returncode == 2 and message in result.stderr
 

@@ -7,13 +7,13 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp import Platform
-from nvmp.charts import window_csv
-from nvmp.recorder import Recorder
-from nvmp.ride import read_ride
-from nvmp.telemetry import WIDTH, column_names
+from nvmp import default_platform
+from nvmp.formats.ride import read_ride
+from nvmp.sim.recorder import Recorder
+from nvmp.sim.telemetry import WIDTH, column_names
+from nvmp.web.charts import window_csv
 
-P = Platform.default()
+P = default_platform()
 
 
 def test_window_csv_header_has_as_many_fields_as_every_row():

@@ -1,4 +1,4 @@
-"""Rigid-body inverse dynamics (nvmp.dynamics) against cases with known answers."""
+"""Rigid-body inverse dynamics (nvmp.core.dynamics) against cases with known answers."""
 
 import math
 
@@ -8,12 +8,12 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import dynamics as dyn
-from nvmp import kinematics as kin
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp import Platform, default_platform
+from nvmp.core import dynamics as dyn
+from nvmp.core import kinematics as kin
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 
-P = Platform.default()
+P = default_platform()
 G = 9.80665
 BODY = P.dynamics.body  # flying frame + payload, COM on the axis
 M = BODY.mass
@@ -155,7 +155,7 @@ def test_forces_reproduce_the_required_wrench(u, ud, udd, shape, mass):
     scale = np.linalg.norm(result.force) + np.linalg.norm(result.moment) / P.characteristic_length
     assert np.abs(force - result.force).max() <= 1e-9 * scale
     assert np.abs(moment - result.moment).max() <= 1e-9 * scale * P.characteristic_length
-    # The wrench itself, from an independent (n, 3, 3) implementation on nvmp.kinematics.
+    # The wrench itself, from an independent (n, 3, 3) implementation on nvmp.core.kinematics.
     q = kin.rotation_matrices(*pose[:3])
     w, alpha = kin._angular(pose, rates, accels)
     rho = q @ body.com
@@ -194,7 +194,7 @@ def test_angular_acceleration_matches_finite_differences(theta, rate, accel):
     w_hat = (plus.rotation - minus.rotation) / (2 * h) @ m0.rotation.T
     np.testing.assert_allclose(w_hat, -w_hat.T, atol=1e-7)
     np.testing.assert_allclose([w_hat[2, 1], w_hat[0, 2], w_hat[1, 0]], m0.angular_velocity, atol=1e-7)
-    # Same as nvmp.kinematics (whose E_dot formula this is).
+    # Same as nvmp.core.kinematics (whose E_dot formula this is).
     w, alpha = kin._angular(*pose_at(0.0))
     np.testing.assert_allclose(m0.angular_velocity, w, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(m0.angular_acceleration, alpha, rtol=1e-13, atol=1e-14)
@@ -326,9 +326,9 @@ def test_pitch_acceleration_through_a_whole_sampled_motion():
     )
 )
 def test_the_live_loops_frame_dynamics_equals_the_general_path(arrays):
-    from nvmp.dynamics import frame_dynamics, platform_motion, solve_dynamics
+    from nvmp.core.dynamics import frame_dynamics, platform_motion, solve_dynamics
 
-    p = Platform.default()
+    p = default_platform()
     x, v, a = (np.array(values).reshape(-1, 6) for values in arrays)
     x = x * [1, 1, 1, 0.4, 0.6, 0.6] + p.neutral  # near neutral: mostly legal, some beyond the legs
     fast = frame_dynamics(p, p.inverse(x), kin.positions(p, x), x, v, a)

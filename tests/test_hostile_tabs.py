@@ -13,16 +13,16 @@ import pytest
 from conftest import RawTab, free_port, wait_for
 from websockets.exceptions import ConnectionClosed
 
-from nvmp import Platform
-from nvmp.dofs import ROLL
-from nvmp.ride import read_ride
-from nvmp.server import DEMO_RIDE, App
-from nvmp.viser_adapter import DELIVER_BURST, DELIVER_RATE, check_internals, handle_uuid
+from nvmp import default_platform
+from nvmp.core.dofs import ROLL
+from nvmp.formats.ride import read_ride
+from nvmp.web.server import DEMO_RIDE, App
+from nvmp.web.viser_adapter import DELIVER_BURST, DELIVER_RATE, check_internals, handle_uuid
 
 
 @pytest.fixture(scope="module")
 def app():
-    platform = Platform.default()
+    platform = default_platform()
     ride = read_ride(DEMO_RIDE, platform)
     server = App(platform, "127.0.0.1", free_port(), verbose=False, joystick=None, ride=ride)
     yield server

@@ -1,4 +1,4 @@
-"""Heavy work in worker processes, bounded per tab (nvmp/jobs.py)."""
+"""Heavy work in worker processes, bounded per tab (nvmp/io/jobs.py)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from nvmp import Platform
-from nvmp.charts import chart_specs, render_png, window_csv
-from nvmp.jobs import PER_TAB, QUEUED_PER_WORKER, BusyError, JobPool
-from nvmp.telemetry import WIDTH
+from nvmp import default_platform
+from nvmp.io.jobs import PER_TAB, QUEUED_PER_WORKER, BusyError, JobPool
+from nvmp.sim.telemetry import WIDTH
+from nvmp.web.charts import chart_specs, render_png, window_csv
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def run(pool, owner, fn, *args, timeout=60.0):
 def test_a_job_runs_in_another_process_and_gives_what_it_would_give_here(pool):
     pid, error = run(pool, "tab", os.getpid)
     assert error is None and pid != os.getpid()
-    platform = Platform.default()
+    platform = default_platform()
     spec = chart_specs(platform)["dofs"]
     t, rows = np.arange(120) / 60, np.random.default_rng(1).normal(size=(120, WIDTH)).astype(np.float32)
     png, error = run(pool, "tab", render_png, spec, t, rows)

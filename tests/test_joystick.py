@@ -14,10 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
-from nvmp.joystick import JoystickService
-from nvmp.joystick_device import DeviceInfo, ScriptedBackend
-from nvmp.joystick_mapping import (
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp.formats.joystick_device import DeviceInfo, ScriptedBackend
+from nvmp.formats.joystick_mapping import (
     PRESETS,
     AxisMap,
     JoystickCommand,
@@ -32,10 +31,11 @@ from nvmp.joystick_mapping import (
     validate_axis,
     validate_mapping,
 )
-from nvmp.platform import Platform
-from nvmp.session import JOYSTICK_HOLD_S, RETURN_SPEED, Session, Simulation
+from nvmp.formats.platform_file import default_platform
+from nvmp.io.joystick import JoystickService
+from nvmp.sim.session import JOYSTICK_HOLD_S, RETURN_SPEED, Session, Simulation
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 
@@ -691,7 +691,7 @@ def test_a_failed_save_keeps_the_old_file_and_removes_its_temp_file(tmp_path, mo
 def panel():
     import viser
 
-    from nvmp.joystick_panel import JoystickPanel
+    from nvmp.web.joystick_panel import JoystickPanel
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

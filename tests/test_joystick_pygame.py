@@ -11,8 +11,8 @@ import sys
 import pytest
 from sdl_virtual import VirtualJoystick, detach_all
 
-from nvmp.joystick_device import DeviceEvent
-from nvmp.joystick_pygame import JoystickUnavailable, PygameBackend
+from nvmp.formats.joystick_device import DeviceEvent
+from nvmp.io.joystick_pygame import JoystickUnavailable, PygameBackend
 
 STEP = 1 / 32767  # one Sint16 step
 
@@ -179,14 +179,14 @@ def _run(code: str, **env: str) -> subprocess.CompletedProcess:
 
 
 def test_importing_nvmp_does_not_load_pygame():
-    done = _run("import sys, nvmp, nvmp.joystick_pygame; print('pygame' in sys.modules)")
+    done = _run("import sys, nvmp, nvmp.io.joystick_pygame; print('pygame' in sys.modules)")
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "False"
 
 
 def test_sdl_init_failure_is_joystick_unavailable():
     code = (
-        "from nvmp.joystick_pygame import JoystickUnavailable, PygameBackend\n"
+        "from nvmp.io.joystick_pygame import JoystickUnavailable, PygameBackend\n"
         "try:\n    PygameBackend()\nexcept JoystickUnavailable as exc:\n    print('unavailable:', exc)\n"
     )
     done = _run(code, SDL_VIDEODRIVER="no-such-driver")
@@ -200,12 +200,12 @@ def test_end_to_end_virtual_device_drives_a_platform_through_plug_unplug_replug(
     """SDL virtual joystick -> pygame backend -> joystick service -> session -> 60 Hz simulation."""
     import numpy as np
 
-    from nvmp.dofs import PITCH, ROLL
-    from nvmp.joystick import JoystickService
-    from nvmp.platform import Platform
-    from nvmp.session import JOYSTICK_HOLD_S, Session, Simulation
+    from nvmp.core.dofs import PITCH, ROLL
+    from nvmp.formats.platform_file import default_platform
+    from nvmp.io.joystick import JoystickService
+    from nvmp.sim.session import JOYSTICK_HOLD_S, Session, Simulation
 
-    p = Platform.default()
+    p = default_platform()
     service = JoystickService(lambda: backend)  # polled by hand: every SDL call on this thread
     service.open()
     sim = Simulation(p)

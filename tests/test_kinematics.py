@@ -8,11 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import ForwardKinematicsError, Platform
-from nvmp import kinematics as kin
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp import ForwardKinematicsError, default_platform
+from nvmp.core import kinematics as kin
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 
-P = Platform.default()
+P = default_platform()
 TABLE2 = np.array(
     [
         [-0.175, 0.035, 0.148, 0.251, 0.035, -0.013],

@@ -12,11 +12,11 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp import Platform
-from nvmp import meshes as nm
+from nvmp import Platform, default_platform
+from nvmp.io import meshes as nm
 
 ROOT = Path(__file__).resolve().parent.parent
-P = Platform.default()
+P = default_platform()
 FACE_BUDGET = 20_000
 
 
@@ -241,7 +241,7 @@ def test_slug():
 
 
 def test_fingerprint_follows_the_geometry():
-    assert nm.fingerprint(P) == nm.fingerprint(Platform.default())
+    assert nm.fingerprint(P) == nm.fingerprint(default_platform())
     assert nm.fingerprint(with_fields(P, name="renamed")) == nm.fingerprint(P)
     for changed in (
         BIG,
@@ -301,7 +301,7 @@ def _assert_same_glb(shipped: Path, fresh: Path) -> None:
 
 
 def test_shipped_meshes_are_current(tmp_path):
-    """meshes/moog_6dof2000e/ is what write_meshes makes now (else: python -m nvmp.meshes)."""
+    """meshes/moog_6dof2000e/ is what write_meshes makes now (else: python -m nvmp.io.meshes)."""
     shipped = ROOT / "meshes" / nm.slug(P.name)
     assert json.loads((shipped / "manifest.json").read_text())["fingerprint"] == nm.fingerprint(P)
     fresh = tmp_path / "fresh"
@@ -333,7 +333,7 @@ def test_moving_groups_hold_their_members_with_their_own_materials():
 
 # ---- issue 11: a platform name of any length gives a usable folder name -------------------------
 def test_slug_of_a_long_name_is_short_and_unique(tmp_path):
-    from nvmp.meshes import SLUG_MAX_BYTES, slug
+    from nvmp.io.meshes import SLUG_MAX_BYTES, slug
 
     assert slug("Moog 6DOF2000E") == "moog_6dof2000e"  # short names unchanged (the shipped meshes/ folder)
     long_a, long_b = "Platform " + "x" * 300 + " A", "Platform " + "x" * 300 + " B"
@@ -350,7 +350,7 @@ def test_slug_of_a_long_name_is_short_and_unique(tmp_path):
 @settings(max_examples=200, deadline=None)
 @given(st.text(max_size=400))
 def test_slug_is_always_a_short_safe_name(name):
-    from nvmp.meshes import SLUG_MAX_BYTES, slug
+    from nvmp.io.meshes import SLUG_MAX_BYTES, slug
 
     s = slug(name)
     assert 0 < len(s.encode("utf-8")) <= SLUG_MAX_BYTES and "/" not in s and s not in (".", "..")

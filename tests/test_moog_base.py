@@ -9,12 +9,12 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import moog_interface as mi
-from nvmp.dofs import HEAVE, ROLL
-from nvmp.moog_base import VirtualMoogBase
+from nvmp import default_platform
+from nvmp.core.dofs import HEAVE, ROLL
+from nvmp.formats import moog_interface as mi
+from nvmp.sim.moog_base import VirtualMoogBase
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 

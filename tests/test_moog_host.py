@@ -8,12 +8,12 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import moog_interface as mi
-from nvmp.dofs import ROLL
-from nvmp.moog_host import GATE_MARGIN, MoogHost, SafetyGate
+from nvmp import default_platform
+from nvmp.core.dofs import ROLL
+from nvmp.formats import moog_interface as mi
+from nvmp.sim.moog_host import GATE_MARGIN, MoogHost, SafetyGate
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 NEUTRAL_MOOG = mi.to_moog(P.neutral)
 
@@ -386,14 +386,14 @@ def test_the_gate_brakes_at_the_legs_on_wide_legal_targets(segments):
 
 def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
     """A slider at its maximum, or a scaled pose exactly on a leg limit, must not freeze the base."""
-    p = Platform.default()
+    p = default_platform()
     gate = SafetyGate(p, 1 / 60)
     on_limit = p.neutral.copy()
     on_limit[0] = p.dof_max[0]
     assert gate.accept(on_limit) is None
     assert gate.target[0] == pytest.approx(p.dof_max[0] - GATE_MARGIN) and gate.legal(gate.target)
     # On a leg limit: the exact scaling's output for an illegal surge lies on the boundary.
-    from nvmp.scaling import scale
+    from nvmp.core.scaling import scale
 
     far = p.neutral.copy()
     far[4] = 0.25

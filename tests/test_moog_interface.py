@@ -9,12 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import moog_interface as mi
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
-from nvmp.kinematics import positions, rotation_matrices
+from nvmp import default_platform
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp.core.kinematics import positions, rotation_matrices
+from nvmp.formats import moog_interface as mi
 
-P = Platform.default()
+P = default_platform()
 FLOAT32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 
 

@@ -6,14 +6,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp.demo_motion import demo_pose
-from nvmp.kinematics import positions, rotation_matrices
-from nvmp.motion import limit_step
-from nvmp.rotations import euler_to_wxyz, matrix_to_wxyz, wxyz_to_matrix, wxyz_z_to
-from nvmp.scene_pose import leg_scales, scene_pose
+from nvmp import default_platform
+from nvmp.core.demo_motion import demo_pose
+from nvmp.core.kinematics import positions, rotation_matrices
+from nvmp.core.motion import limit_step
+from nvmp.core.rotations import euler_to_wxyz, matrix_to_wxyz, wxyz_to_matrix, wxyz_z_to
+from nvmp.core.scene_pose import leg_scales, scene_pose
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 angles = arrays(np.float64, 3, elements=st.floats(-np.pi, np.pi))

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp.moog_interface import PacketError
-from nvmp.net_frames import FRAME_SIZE, MAGIC, NetworkInput, SequenceFilter, decode_frame, encode_frame
+from nvmp.formats.moog_interface import PacketError
+from nvmp.formats.net_frames import FRAME_SIZE, MAGIC, NetworkInput, SequenceFilter, decode_frame, encode_frame
 
 FLOAT32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 

@@ -30,13 +30,13 @@ from moog_test_peer import (
     wait_until,
 )
 
-from nvmp.dofs import PITCH, ROLL, SURGE
-from nvmp.net_frames import encode_frame
-from nvmp.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
-from nvmp.platform import Platform
-from nvmp.session import Session, Simulation
+from nvmp.core.dofs import PITCH, ROLL, SURGE
+from nvmp.formats.net_frames import encode_frame
+from nvmp.formats.platform_file import default_platform
+from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
+from nvmp.sim.session import Session, Simulation
 
-P = Platform.default()
+P = default_platform()
 
 
 class Loop:
@@ -558,7 +558,7 @@ def test_the_panels_stop_arm_and_reset_run_on_viser_s_event_loop_and_show_kernel
     import contextlib
     import inspect
 
-    from nvmp.network_panel import NetworkPanel
+    from nvmp.web.network_panel import NetworkPanel
 
     class Widget(SimpleNamespace):
         def on_click(self, cb):

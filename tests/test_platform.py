@@ -11,13 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform, PlatformFileError
-from nvmp.limits import check_leg_lengths, dof_violations
-from nvmp.platform_file import dumps_platform, loads_platform
-from nvmp.scaling import scale
+from nvmp import Platform, PlatformFileError, default_platform, load_platform, save_platform
+from nvmp.core.limits import check_leg_lengths, dof_violations
+from nvmp.core.scaling import scale
+from nvmp.formats.platform_file import dumps_platform, loads_platform
 
 ROOT = Path(__file__).resolve().parent.parent
-P = Platform.default()
+P = default_platform()
 DEG = math.pi / 180
 
 
@@ -74,8 +74,8 @@ def test_shipped_toml_is_what_the_fit_script_produces():
 
 def test_save_and_load_round_trip(tmp_path):
     path = tmp_path / "copy.toml"
-    P.save(path, header="a copy\nof the default")
-    again = Platform.load(path)
+    save_platform(P, path, header="a copy\nof the default")
+    again = load_platform(path)
     assert path.read_text().startswith("# a copy\n# of the default\n")
     for name in ("base_joints", "platform_joints", "dof_min", "dof_max", "velocity_max", "acceleration_min", "neutral"):
         np.testing.assert_array_equal(getattr(again, name), getattr(P, name))
@@ -179,10 +179,10 @@ def test_singular_layout_is_rejected():
 
 def test_unreadable_file(tmp_path):
     with pytest.raises(PlatformFileError, match="cannot read"):
-        Platform.load(tmp_path / "missing.toml")
+        load_platform(tmp_path / "missing.toml")
     (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(PlatformFileError, match="binary.toml"):
-        Platform.load(tmp_path / "binary.toml")
+        load_platform(tmp_path / "binary.toml")
 
 
 @settings(max_examples=200)
@@ -213,7 +213,7 @@ def without_dynamics(text):
 
 
 def test_dynamics_defaults_when_the_table_or_a_field_is_absent():
-    from nvmp.dynamics import Dynamics
+    from nvmp.core.dynamics import Dynamics
 
     bare = loads_platform(without_dynamics(dumps_platform(P)), source="bare.toml")
     default = Dynamics()
@@ -236,7 +236,7 @@ def test_dynamics_defaults_when_the_table_or_a_field_is_absent():
 
 
 def test_dynamics_round_trip(tmp_path):
-    from nvmp.dynamics import Dynamics, RigidBody
+    from nvmp.core.dynamics import Dynamics, RigidBody
 
     q = np.array([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]])
     custom = Dynamics(
@@ -250,8 +250,8 @@ def test_dynamics_round_trip(tmp_path):
     fields = {f: getattr(P, f) for f, spec in Platform.__dataclass_fields__.items() if spec.init}
     mine = Platform(**{**fields, "dynamics": custom})
     path = tmp_path / "heavy.toml"
-    mine.save(path)
-    back = Platform.load(path).dynamics
+    save_platform(mine, path)
+    back = load_platform(path).dynamics
     for name in ("flying_frame", "payload"):
         a, b = getattr(custom, name), getattr(back, name)
         assert a.mass == b.mass
@@ -259,7 +259,7 @@ def test_dynamics_round_trip(tmp_path):
         np.testing.assert_array_equal(a.inertia, b.inertia)
     np.testing.assert_array_equal(back.head, custom.head)
     assert (back.force_min, back.force_max, back.gravity) == (-4321.5, 15000.0, 9.81)
-    assert dumps_platform(Platform.load(path)) == path.read_text()
+    assert dumps_platform(load_platform(path)) == path.read_text()
     info = mine.to_dict()
     assert info["dynamics"]["payload"]["mass"] == 777.7 and info["dynamics"]["leg_force"] == [-4321.5, 15000.0]
     assert len(info["neutral_leg_forces"]) == 6 and min(info["neutral_leg_forces"]) > 0

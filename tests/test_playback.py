@@ -5,13 +5,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nvmp import Platform
-from nvmp.dofs import ROLL, SURGE
-from nvmp.playback import Playback
-from nvmp.recorder import FLUSH_S, Recorder
-from nvmp.session import Simulation
+from nvmp import default_platform
+from nvmp.core.dofs import ROLL, SURGE
+from nvmp.sim.playback import Playback
+from nvmp.sim.recorder import FLUSH_S, Recorder
+from nvmp.sim.session import Simulation
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 

@@ -10,10 +10,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import ride as ride_module
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
-from nvmp.ride import (
+from nvmp import default_platform
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp.formats import ride as ride_module
+from nvmp.formats.ride import (
     MAX_DOF_ABS,
     MAX_RATE_HZ,
     MAX_RIDE_BYTES,
@@ -35,7 +35,7 @@ from nvmp.ride import (
     write_ride,
 )
 
-P = Platform.default()
+P = default_platform()
 SPAN = ride_span(P, RideLayout())
 STEP = 2 * SPAN / 65535
 LAYOUTS = [

@@ -1,4 +1,4 @@
-"""Synthetic sample rides (nvmp.ride_synth) and the shipped rides/ that scripts/make_rides.py makes."""
+"""Synthetic sample rides (nvmp.analysis.ride_synth) and the shipped rides/ that scripts/make_rides.py makes."""
 
 import importlib.util
 import subprocess
@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nvmp import Platform
-from nvmp.dofs import ROLL, SWAY
-from nvmp.ride_synth import KINDS, soft_limit, synthesize
-from nvmp.scaling import scale
+from nvmp import default_platform
+from nvmp.analysis.ride_synth import KINDS, soft_limit, synthesize
+from nvmp.core.dofs import ROLL, SWAY
+from nvmp.core.scaling import scale
 
 ROOT = Path(__file__).resolve().parent.parent
-P = Platform.default()
+P = default_platform()
 # The shipped rides (scripts/make_rides.py RIDES): kind -> (seconds, seed), and the band of
 # violated frames the paper's Table 1 ride of the same character asks for.
 SHIPPED = {"aggressive": (280.0, 4), "smooth": (240.0, 1), "daytona": (300.0, 2)}
@@ -150,7 +150,7 @@ def _load_make_rides():
 
 
 def test_shipped_rides_are_what_the_script_makes():
-    pytest.importorskip("nvmp.ride")
+    pytest.importorskip("nvmp.formats.ride")
     rides = _load_make_rides().RIDES
     assert {r.kind: (r.seconds, r.seed) for r in rides} == SHIPPED  # this file tests those rides
     proc = subprocess.run(

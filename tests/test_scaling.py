@@ -8,11 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp.dofs import HEAVE, ROLL, SURGE, YAW
-from nvmp.scaling import _SCALAR_BELOW, CYCLE_BUDGET, EXACT_TOLERANCE, heuristic_trace, scale
+from nvmp import Platform, default_platform
+from nvmp.core.dofs import HEAVE, ROLL, SURGE, YAW
+from nvmp.core.scaling import _SCALAR_BELOW, CYCLE_BUDGET, EXACT_TOLERANCE, heuristic_trace, scale
 
-P = Platform.default()
+P = default_platform()
 TABLE2 = np.array(
     [
         [-0.175, 0.035, 0.148, 0.251, 0.035, -0.013],

@@ -8,10 +8,10 @@ from collections import Counter
 import pytest
 from conftest import RawTab, free_port, wait_for
 
-from nvmp import Platform
-from nvmp.cli import main
-from nvmp.plot_panel import PlotPanel
-from nvmp.server import App, ServeError, TickStats, check_port_free, lan_addresses
+from nvmp import default_platform
+from nvmp.cli.cli import main
+from nvmp.web.plot_panel import PlotPanel
+from nvmp.web.server import App, ServeError, TickStats, check_port_free, lan_addresses
 
 
 def test_busy_port_is_reported_not_silently_moved():
@@ -33,7 +33,7 @@ def test_cli_serve_on_a_busy_port_exits_2(capsys):
 
 def test_loop_runs_at_60_hz_and_writes_stats(tmp_path):
     stats = tmp_path / "stats.json"
-    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False, joystick=None)
+    app = App(default_platform(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False, joystick=None)
     try:
         assert app.url == f"http://127.0.0.1:{app.port}"
         time.sleep(2.5)
@@ -65,7 +65,7 @@ def test_a_busy_udp_port_for_the_moog_base_is_an_error_and_frees_the_web_port():
         udp = busy.getsockname()[1]
         web = free_port()
         with pytest.raises(ServeError, match="cannot open a network port"):
-            App(Platform.default(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
+            App(default_platform(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
     check_port_free("127.0.0.1", web)  # the web server was stopped again
 
 
@@ -73,7 +73,7 @@ def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
     """The loop sends at most `per_tick` charts a tick for all tabs together, and the tab served
     first rotates, so with the budget saturated every tab gets the same share."""
     sent: list[tuple[int, int]] = []  # (tick, id of the uPlot handle)
-    app = App(Platform.default(), "127.0.0.1", free_port(), demo=True, verbose=False, joystick=None)
+    app = App(default_platform(), "127.0.0.1", free_port(), demo=True, verbose=False, joystick=None)
     monkeypatch.setattr(
         PlotPanel, "_send", staticmethod(lambda handle, data: sent.append((app.stats.ticks, id(handle))))
     )
@@ -110,7 +110,7 @@ def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
     victim.write_text("precious")
     stats = tmp_path / "stats.json"
     (tmp_path / "stats.json.tmp").symlink_to(victim)
-    app = App(Platform.default(), "127.0.0.1", free_port(), stats_file=stats, verbose=False, joystick=None)
+    app = App(default_platform(), "127.0.0.1", free_port(), stats_file=stats, verbose=False, joystick=None)
     try:
         wait_for(lambda: stats.exists(), what="the stats file")
         time.sleep(1.2)  # a second write replaces the first
@@ -124,7 +124,7 @@ def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
 def test_the_virtual_base_s_watchdog_timeout_is_an_option(capsys):
     udp = free_port()
     app = App(
-        Platform.default(), "127.0.0.1", free_port(), verbose=False, joystick=None, moog_port=udp, moog_watchdog=0.5
+        default_platform(), "127.0.0.1", free_port(), verbose=False, joystick=None, moog_port=udp, moog_watchdog=0.5
     )
     try:
         assert app.moog_base.status()["watchdog_s"] == 0.5

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from nvmp import Platform
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE
-from nvmp.session import DEFAULT_STEP_M, DEFAULT_STEP_RAD, Session, Simulation
+from nvmp import default_platform
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE
+from nvmp.sim.session import DEFAULT_STEP_M, DEFAULT_STEP_RAD, Session, Simulation
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 
@@ -210,7 +210,7 @@ def _within_limits(poses, slack=1e-3):
 
 
 def test_a_ride_beyond_the_software_limits_brakes_into_the_limit_not_against_it():
-    from nvmp.playback import Playback
+    from nvmp.sim.playback import Playback
 
     sim, (s,) = sim_with()
     settle(sim, 400)
@@ -229,7 +229,7 @@ def test_a_ride_beyond_the_software_limits_brakes_into_the_limit_not_against_it(
 
 
 def test_after_rising_a_playing_ride_is_followed_at_full_speed():
-    from nvmp.playback import Playback
+    from nvmp.sim.playback import Playback
 
     sim, (s,) = sim_with()
     t = np.arange(0, 20, DT)
@@ -271,7 +271,7 @@ def _attacked(sim, victim_frames=60):
 
 
 def _ride_session(sim):
-    from nvmp.playback import Playback
+    from nvmp.sim.playback import Playback
 
     s = sim.add()
     t = np.arange(600) / 60
@@ -337,7 +337,7 @@ def test_a_session_whose_state_breaks_a_batched_stage_is_reset_and_the_rest_step
 
 
 def test_playback_refuses_non_finite_speed_and_seek():
-    from nvmp.playback import Playback
+    from nvmp.sim.playback import Playback
 
     p = Playback(np.zeros((10, 6)))
     for bad in (float("nan"), float("inf"), -float("inf")):

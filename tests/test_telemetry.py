@@ -7,16 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp.charts import chart_arrays, chart_specs, render_png
-from nvmp.dofs import HEAVE, ROLL
-from nvmp.dynamics import STANDARD_GRAVITY, leg_forces, rider_head
-from nvmp.kinematics import positions
-from nvmp.limits import envelope_leg_rates
-from nvmp.platform import Platform
-from nvmp.session import Session, Simulation
-from nvmp.telemetry import GROUPS, NO_ROW, WIDTH, History, column_names, decimate, frame_telemetry
+from nvmp.core.dofs import HEAVE, ROLL
+from nvmp.core.dynamics import STANDARD_GRAVITY, leg_forces, rider_head
+from nvmp.core.kinematics import positions
+from nvmp.core.limits import envelope_leg_rates
+from nvmp.formats.platform_file import default_platform
+from nvmp.sim.session import Session, Simulation
+from nvmp.sim.telemetry import GROUPS, NO_ROW, WIDTH, History, column_names, decimate, frame_telemetry
+from nvmp.web.charts import chart_arrays, chart_specs, render_png
 
-P = Platform.default()
+P = default_platform()
 DT = 1 / 60
 
 

@@ -15,14 +15,14 @@ import moog_test_peer as peer
 import numpy as np
 import pytest
 
-from nvmp import Platform
-from nvmp import moog_interface as mi
-from nvmp.moog_base import VirtualMoogBase
-from nvmp.moog_host import MoogHost
-from nvmp.net_frames import SequenceFilter, decode_frame, encode_frame
-from nvmp.udp import UdpEndpoint, UdpSender
+from nvmp import default_platform
+from nvmp.formats import moog_interface as mi
+from nvmp.formats.net_frames import SequenceFilter, decode_frame, encode_frame
+from nvmp.io.udp import UdpEndpoint, UdpSender
+from nvmp.sim.moog_base import VirtualMoogBase
+from nvmp.sim.moog_host import MoogHost
 
-P = Platform.default()
+P = default_platform()
 
 
 class serve_base:  # noqa: N801 (used like a function in `with`)

@@ -1,11 +1,11 @@
-"""The inbound limits of nvmp/viser_adapter.py, as pure logic (time passed in)."""
+"""The inbound limits of nvmp/web/viser_adapter.py, as pure logic (time passed in)."""
 
 from __future__ import annotations
 
 import pytest
 from viser import _messages
 
-from nvmp.viser_adapter import DELIVER_BURST, DELIVER_RATE, InboundQueue, TokenBucket
+from nvmp.web.viser_adapter import DELIVER_BURST, DELIVER_RATE, InboundQueue, TokenBucket
 
 
 def update(uuid: str, value: object) -> _messages.GuiUpdateMessage:

@@ -1,0 +1,514 @@
+"""`nvmp serve`: the viser server, one independent platform per browser tab, one 60 Hz loop.
+
+Threads: viser runs its web server and GUI callbacks on its own threads; NVMP runs ONE
+simulation thread that, every 1/60 s, steps all sessions in a few vectorised calls
+(nvmp/sim/session.py) and queues each client's frame (two scene messages when it moved) inside
+client.atomic(). Work per tick is kept far below the period because viser's event loop shares
+the GIL with it: when the tick keeps a core busy, delivery collapses (viser-notes).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import gc
+import json
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from nvmp.core.platform import Platform
+from nvmp.formats.joystick_device import DeviceInfo, JoystickBackend
+from nvmp.formats.ride import Ride
+from nvmp.io import ports
+from nvmp.io.heap import give_back_memory, keep_large_blocks_separate
+from nvmp.io.jobs import JobPool
+from nvmp.io.joystick import JoystickService, pygame_backend
+from nvmp.io.meshes import load_or_build, slug
+from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
+from nvmp.io.ports import lan_addresses
+from nvmp.sim.moog_base import ENGAGE_DELAY, WATCHDOG_S
+from nvmp.sim.playback import Playback
+from nvmp.sim.session import Session, Simulation
+from nvmp.web.gui import CAMERA_HOME, TraineePanel
+from nvmp.web.plot_panel import ChartBudget
+from nvmp.web.scene import PlatformScene
+from nvmp.web.viser_adapter import FrameSender, connection_done, install_inbound_limits, message_buffer
+
+RATE_HZ = 60.0
+STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
+MESH_ROOT = Path(__file__).resolve().parents[2] / "meshes"  # the repository's meshes/
+RIDES_ROOT = Path(__file__).resolve().parents[2] / "rides"  # the repository's rides/
+DEMO_RIDE = RIDES_ROOT / "daytona.ride"  # the ride every tab is offered (a race car is fun to watch)
+# The signals that end a server. Each takes the Ctrl+C path (park, complete recordings, exit):
+# by default SIGTERM and SIGHUP would kill the process with a real base still streaming.
+SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# How long shutting down waits for an engaged motion base to park: the PARK goes out at once; the
+# base then settles by itself. Short enough that a service manager's stop never has to kill us.
+EXIT_PARK_WAIT_S = 6.0
+
+
+class ServeError(Exception):
+    """A problem starting the server (busy port, bad host): one line, exit status 2."""
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Fail clearly on a busy port: viser would silently move to the next free one."""
+    try:
+        ports.check_port_free(host, port)
+    except ports.PortBusyError as exc:
+        raise ServeError(str(exc)) from exc
+
+
+@dataclass
+class View:
+    client: viser.ClientHandle
+    session: Session
+    scene: PlatformScene
+    panel: TraineePanel
+    buffer: object  # the client's outgoing viser message buffer (see FrameSender)
+
+
+class TickStats:
+    """Rolling figures of the simulation loop over the last STATS_WINDOW ticks."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.lateness = collections.deque(maxlen=STATS_WINDOW)
+        self.work = collections.deque(maxlen=STATS_WINDOW)
+        self.starts = collections.deque(maxlen=STATS_WINDOW)
+        self.sessions = 0
+
+    def record(self, start: float, lateness: float, work: float, sessions: int) -> None:
+        self.ticks += 1
+        self.starts.append(start)
+        self.lateness.append(lateness)
+        self.work.append(work)
+        self.sessions = sessions
+
+    def summary(self) -> dict:
+        if len(self.starts) < 2:
+            return {"ticks": self.ticks, "sessions": self.sessions, "rate_hz": 0.0}
+        late = np.array(self.lateness) * 1e3
+        work = np.array(self.work) * 1e3
+        span = self.starts[-1] - self.starts[0]
+        return {
+            "ticks": self.ticks,
+            "sessions": self.sessions,
+            "rate_hz": (len(self.starts) - 1) / span if span > 0 else 0.0,
+            "lateness_ms_p50": float(np.percentile(late, 50)),
+            "lateness_ms_p99": float(np.percentile(late, 99)),
+            "lateness_ms_max": float(late.max()),
+            "work_ms_p50": float(np.percentile(work, 50)),
+            "work_ms_p99": float(np.percentile(work, 99)),
+        }
+
+
+class App:
+    """The running simulator: viser server, sessions, the 60 Hz loop."""
+
+    def __init__(
+        self,
+        platform: Platform,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        demo: bool = False,
+        stats_file: Path | None = None,
+        verbose: bool = True,
+        ride: Ride | None = None,
+        play: bool = False,
+        recordings: Path | None = None,
+        joystick: Callable[[], JoystickBackend] | None = pygame_backend,
+        joystick_mappings: Path | None = None,
+        charts: str = "corner",
+        net_host: str = "127.0.0.1",
+        moog_port: int | None = None,
+        moog_revision: str = "E11",
+        engage_delay: float = ENGAGE_DELAY,
+        moog_watchdog: float = WATCHDOG_S,
+        net_port: int | None = None,
+        moog_output: tuple[str, int] | None = None,
+        operator_token: str | None = None,
+    ) -> None:
+        check_port_free(host, port)
+        self.platform = platform
+        self.demo = demo
+        self.ride, self.play, self.recordings = ride, play, recordings
+        self.charts = charts  # how new tabs show their charts: corner, large or off
+        self.chart_budget = ChartBudget()  # charts sent per tick, all tabs together
+        self.stats_file = stats_file
+        self.verbose = verbose
+        self.parts = load_or_build(platform, MESH_ROOT / slug(platform.name))
+        self.simulation = Simulation(platform, RATE_HZ)
+        self.stats = TickStats()
+        self._summary: dict = {}
+        self._views: dict[int, View] = {}
+        self._session_of_client: dict[int, int] = {}
+        self._views_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._sender = FrameSender()
+        self._started = time.perf_counter()
+        keep_large_blocks_separate()  # a closed tab's big ride goes back to the system when freed
+        self.jobs = JobPool()  # PNG/CSV exports and ride decoding, off this process's GIL
+        install_inbound_limits()  # one tab's message flood slows that tab alone
+        self.server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
+        if self.server.get_port() != port:
+            self.server.stop()
+            raise ServeError(f"port {port} on {host} was taken while starting; nothing is listening there")
+        self.host, self.port = host, port
+        # The share button asks the server to open a public tunnel to an outside relay: hide it
+        # and refuse the request server-side too (a tab could still send the message).
+        self.server.gui.configure_theme(show_share_button=False, dark_mode=False, brand_color=(38, 74, 128))
+        self.server.request_share_url = self._refuse_share  # type: ignore[method-assign]
+        self.server.initial_camera.position = CAMERA_HOME["position"]
+        self.server.initial_camera.look_at = CAMERA_HOME["look_at"]
+        self.server.initial_camera.up = CAMERA_HOME["up_direction"]
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        # Everything built so far lives for the whole run: move it out of the cyclic garbage
+        # collector's generations, so its periodic full passes do not rescan it 60 times a
+        # minute at 30 tabs (measured: a few % of a core).
+        gc.collect()
+        gc.freeze()
+        # Network roles (nvmp/io/network.py): each only with its option; listeners bind net_host.
+        self.network = NetworkRoles()
+        try:
+            if moog_port is not None:
+                self.network.moog_base = MoogBaseService(
+                    platform,
+                    net_host,
+                    moog_port,
+                    revision=moog_revision,
+                    engage_delay=engage_delay,
+                    watchdog_s=moog_watchdog,
+                )
+            if net_port is not None:
+                self.network.frames = FrameInputService(platform, net_host, net_port)
+            if moog_output is not None:
+                self.network.output = MoogOutput(platform, *moog_output, revision=moog_revision, token=operator_token)
+        except OSError as exc:
+            self.network.close()
+            self.server.stop()
+            raise ServeError(f"cannot open a network port: {exc.strerror or exc}") from exc
+        self.moog_base, self.frames, self.output = self.network.moog_base, self.network.frames, self.network.output
+        # Joystick input (pygame/SDL on its own thread); None: no joystick input at all.
+        self.joystick: JoystickService | None = None
+        if joystick is not None:
+            self.joystick = JoystickService(joystick, joystick_mappings)
+            self.joystick.on_devices(self._joysticks_changed)
+            self.joystick.on_action(self._joystick_action)
+            self.joystick.start()
+        self._thread = threading.Thread(target=self._run, name="nvmp-60hz", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _refuse_share(*args: object, **kwargs: object) -> None:
+        print("nvmp: refused a share-URL (public tunnel) request from a browser tab", file=sys.stderr)
+        return None
+
+    @property
+    def url(self) -> str:
+        return f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '') else self.host}:{self.port}"
+
+    # ---- sessions --------------------------------------------------------------------------
+    def _connect(self, client: viser.ClientHandle) -> None:
+        session = Session(self.platform)
+        if self.ride is not None:
+            # Every tab is offered the ride (the frames are shared, read-only); with --play it
+            # starts playing on a loop, at a different point in each tab.
+            playback = Playback(self.ride.dofs, rate_hz=self.ride.rate_hz, title=self.ride.title, loop=self.play)
+            if self.play:
+                playback.seek((37.0 * session.id) % max(playback.duration_s, 1.0))
+                session.load_ride(playback, play=True)
+            else:
+                session.playback = playback
+        if self.demo:
+            session.machine_state = "demo"
+            session.demo_phase = 37.0 * session.id  # every trainee's demo differs
+        scene = PlatformScene(client, self.platform, self.parts)
+        panel = TraineePanel(
+            client, session, scene, lambda: self._summary, self.recordings, self.joystick,
+            (self.network.sources, self.output), self.chart_budget, self.jobs,
+        )  # fmt: skip
+        panel.set_chart_view(self.charts)
+        buffer = message_buffer(client)
+        with self._views_lock:
+            self._views[session.id] = View(client, session, scene, panel, buffer)
+            self._session_of_client[client.client_id] = session.id
+        self.simulation.add(session)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            session_id = self._session_of_client.pop(client.client_id, None)
+        if session_id is None:
+            return
+        self.simulation.remove(session_id)
+        with self._views_lock:
+            view = self._views.pop(session_id, None)
+        if view is not None and self.joystick is not None:
+            self.joystick.release(view.session)  # the device is free for another tab
+        if view is not None:
+            self.network.release(view.session)
+        if view is not None and view.session.recorder is not None:
+            # A tab closed while recording: the file is completed and kept, not lost.
+            path = view.session.stop_recording().path
+            print(f"nvmp: a tab closed while recording; its recording is in {path}", file=sys.stderr)
+        if view is not None:
+            # Free the tab's data now, not when the cyclic collector next visits its GUI's
+            # closures (a closed tab's 32 MB ride used to stay until then), and hand the freed
+            # heap back to the system.
+            view.panel.close()
+            view.session.close()
+            threading.Thread(target=give_back_memory, name="nvmp-trim", daemon=True).start()
+
+    @property
+    def views(self) -> list[View]:
+        with self._views_lock:
+            return list(self._views.values())
+
+    def view_of(self, session: object) -> View | None:
+        with self._views_lock:
+            return next((v for v in self._views.values() if v.session is session), None)
+
+    def _joysticks_changed(self, devices: list[DeviceInfo]) -> None:
+        for view in self.views:
+            try:
+                view.panel.joystick.devices_changed(devices)
+            except Exception as exc:  # a tab closing meanwhile
+                print(f"nvmp: joystick list not shown in a tab: {exc!r}", file=sys.stderr)
+
+    def _joystick_action(self, session: Session, action: str) -> None:
+        if action == "record":  # the recorder lives with the panel (it owns the files and downloads)
+            view = self.view_of(session)
+            if view is not None:
+                view.panel.toggle_recording()
+
+    # ---- the loop --------------------------------------------------------------------------
+    def _run(self) -> None:
+        period = 1.0 / RATE_HZ
+        deadline = time.perf_counter()
+        last_stats = last_print = deadline
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if now < deadline:
+                self._stop.wait(deadline - now)
+                continue
+            start = time.perf_counter()
+            try:
+                sessions = self._tick(start)
+            except Exception as exc:  # one bad frame must never stop the simulator
+                print(f"nvmp: frame failed: {exc!r}", file=sys.stderr)
+                sessions = len(self.simulation.sessions)
+            end = time.perf_counter()
+            self.stats.record(start, start - deadline, end - start, sessions)
+            deadline += period
+            if end - deadline > 0.25:  # far behind (machine suspended?): resync, do not burst
+                deadline = end
+            if end - last_stats >= 1.0:
+                last_stats = end
+                self._summary = self.stats.summary()
+                self._write_stats()
+            if self.verbose and end - last_print >= 10.0 and self._summary.get("sessions"):
+                last_print = end
+                s = self._summary
+                print(
+                    f"nvmp: {s['sessions']} trainee(s), {s['rate_hz']:.1f} Hz, frame work p50 "
+                    f"{s.get('work_ms_p50', 0):.2f} ms p99 {s.get('work_ms_p99', 0):.2f} ms, "
+                    f"tick lateness p99 {s.get('lateness_ms_p99', 0):.2f} ms",
+                    flush=True,
+                )
+
+    def _tick(self, now: float) -> int:
+        self.network.before_step()
+        result = self.simulation.step()
+        self.network.after_step(now, result.sessions, [r.dofs for r in result.reports])
+        if not result.sessions:
+            return 0
+        with self._views_lock:
+            views = dict(self._views)
+        t = result.scene
+        sender = self._sender
+        self.chart_budget.new_tick()
+        n = len(result.sessions)
+        first = self.stats.ticks % n  # who refreshes first rotates: the chart budget is shared fairly
+        for i in [*range(first, n), *range(first)]:
+            session, report = result.sessions[i], result.reports[i]
+            view = views.get(session.id)
+            if view is None or connection_done(view.buffer):
+                # done: the tab closed and viser has not yet called our disconnect; anything
+                # queued now would never be delivered (and viser warns about it).
+                continue
+            sender.begin(view.buffer)
+            try:
+                view.scene.update(
+                    t.frame_position[i],
+                    t.frame_wxyz[i],
+                    t.leg_positions[i],
+                    t.leg_wxyzs[i],
+                    report.out_of_range if session.color_coding else None,
+                    report.danger,
+                    report.moved,
+                )
+                view.panel.refresh(report, now)
+            except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
+                print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)
+            finally:
+                sender.end(view.buffer)
+        # Flushed at once rather than when viser's 1/60 s window timer next fires: the two clocks
+        # drift, and ~4 frames/s would otherwise be merged away (viser-notes).
+        sender.send()
+        return len(result.sessions)
+
+    def _write_stats(self) -> None:
+        if self.stats_file is None:
+            return
+        s = self._summary
+        data = json.dumps(
+            {
+                "ticks": s.get("ticks", 0),
+                "sessions": s.get("sessions", 0),
+                "rate_hz": s.get("rate_hz", 0.0),
+                "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
+                "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
+                "uptime_s": time.perf_counter() - self._started,
+                "pid": os.getpid(),
+                "faults": self.simulation.faults,
+            }
+        )
+        write_atomically(self.stats_file, data)
+
+    def stop(self, park_timeout: float = EXIT_PARK_WAIT_S, hold: Callable = contextlib.nullcontext) -> None:
+        """Shut down: the first PARK to an engaged motion base at once, then every recording
+        completed, then the base's parking waited for (at most `park_timeout` s), then the workers,
+        the joystick thread and the web server. Within `hold()` (the signals' deferral, see
+        `serve`) nothing interrupts the first two; only the wait for the base may be cut short."""
+        with hold():
+            if self.output is not None and self.output.moving:
+                self.output.stop()  # sends the first PARK now, from this thread
+            self._stop.set()
+            self._thread.join(timeout=2)
+            for view in self.views:  # nothing a trainee recorded is lost on shutdown
+                if view.session.recorder is not None:
+                    recorder = view.session.stop_recording()
+                    print(f"nvmp: recording completed: {recorder.path} ({recorder.frames} frames)", file=sys.stderr)
+        try:
+            self.network.close(park_timeout)  # waits for the base to park (a second signal cuts it short)
+        finally:
+            try:
+                if self.joystick is not None:
+                    self.joystick.stop()
+                self.jobs.close()
+            finally:
+                self.server.stop()
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Replace `path` with `text` whole: a reader never sees half a file. The temporary file is
+    created exclusively with a random name beside it, so a symlink planted at a predictable name
+    cannot redirect the write to another file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o644)  # readable by a monitor running as another user (mkstemp makes 0600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+class Shutdown(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error
+    """A signal asked the server to end (BaseException, so no `except Exception` swallows it)."""
+
+
+class ShutdownSignals:
+    """SIGINT, SIGTERM and SIGHUP raise Shutdown in the main thread, except while `held()`:
+    then one is remembered and raised when the held block ends. Starting the server and saving
+    what trainees recorded are held, so a signal (or a second one) cannot leave either half done."""
+
+    def __init__(self) -> None:
+        self._held = False
+        self.pending: int | None = None
+
+    def install(self) -> None:
+        for signum in SHUTDOWN_SIGNALS:
+            signal.signal(signum, self._handle)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self._held:
+            self.pending = signum
+            return
+        raise Shutdown(signal.Signals(signum).name)
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        was, self._held = self._held, True
+        try:
+            yield
+        finally:
+            self._held = was
+            if not was and self.pending is not None:
+                signum, self.pending = self.pending, None
+                raise Shutdown(signal.Signals(signum).name)
+
+
+def serve(platform: Platform, host: str, port: int, **options: object) -> int:
+    """Run until Ctrl+C, SIGTERM or SIGHUP; prints where to point a browser."""
+    # Before anything starts a thread or SDL: SDL installs its own SIGTERM handler where it finds
+    # the default one, and only the main thread receives Python's signal handlers.
+    signals = ShutdownSignals()
+    signals.install()
+    app = None
+    try:
+        with signals.held():  # a signal while starting: start completely, then shut down
+            app = App(platform, host, port, **options)
+            _print_banner(app, platform, host, port)
+        while True:
+            time.sleep(3600)
+    except Shutdown as exc:
+        print(f"nvmp: {exc}: shutting down", file=sys.stderr, flush=True)
+    finally:
+        if app is not None:
+            if app.output is not None and app.output.moving:
+                print("nvmp: parking the motion base before exit (a second signal leaves it now)", flush=True)
+            try:
+                app.stop(hold=signals.held)
+            except Shutdown as exc:
+                print(f"nvmp: {exc} again: not waiting for the motion base to park", file=sys.stderr, flush=True)
+    return 0
+
+
+def _print_banner(app: App, platform: Platform, host: str, port: int) -> None:
+    ride, recordings = app.ride, app.recordings
+    print(f"NVMP {platform.name}: open {app.url} in a browser (one tab per trainee)", flush=True)
+    if ride is not None:
+        print(f"  ride offered to every tab: {ride.title} ({ride.duration_s:.0f} s){', playing' if app.play else ''}")
+    if recordings is not None:
+        print(f"  recordings go to {recordings.resolve()}", flush=True)
+    if app.joystick is not None and app.joystick.unavailable is None:
+        names = ", ".join(d.name for d in app.joystick.devices()) or "none yet (plug one in any time)"
+        print(f"  joysticks: {names}", flush=True)
+    if app.moog_base is not None:
+        print(f"  virtual Moog base: udp {app.moog_base.status()['address']} ({app.moog_base.base.revision})")
+    if app.frames is not None:
+        print(f"  NVMP frames in: udp {app.frames.status()['address']}")
+    if app.output is not None:
+        print(f"  motion base output to udp {app.output.status()['peer']}: off until the operator arms it")
+        print(f"  operator token: {app.output.token}", flush=True)
+    if host in ("0.0.0.0", ""):
+        for address in lan_addresses():
+            print(f"  on the LAN: http://{address}:{port}", flush=True)
+    elif not host.startswith("127.") and host != "localhost":
+        print(f"  listening on {host} only", flush=True)
