@@ -287,7 +287,7 @@ def test_dynamics_of_a_heave_sinusoid():
 
 
 def test_frames_beyond_the_force_limits():
-    from nvmp.core.dynamics import Dynamics
+    from nvmp.core.bodies import Dynamics
 
     fields = {f: getattr(P, f) for f, spec in Platform.__dataclass_fields__.items() if spec.init}
     weak = Platform(**{**fields, "dynamics": Dynamics(force_min=-1000.0, force_max=1000.0)})

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from nvmp import Platform, default_platform
+from nvmp.core import bodies
 from nvmp.core import dynamics as dyn
 from nvmp.core import kinematics as kin
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
@@ -53,16 +54,16 @@ def test_defaults_are_the_documented_assumptions():
 
 
 def test_combined_uses_the_parallel_axis_theorem():
-    a = dyn.RigidBody(2.0, (0.5, 0, 0), np.zeros((3, 3)))
-    b = dyn.RigidBody(2.0, (-0.5, 0, 0), np.zeros((3, 3)))
-    both = dyn.combine([a, b])
+    a = bodies.RigidBody(2.0, (0.5, 0, 0), np.zeros((3, 3)))
+    b = bodies.RigidBody(2.0, (-0.5, 0, 0), np.zeros((3, 3)))
+    both = bodies.combine([a, b])
     assert both.mass == 4.0
     np.testing.assert_allclose(both.com, 0)
     np.testing.assert_allclose(both.inertia, np.diag([0, 1.0, 1.0]))  # 2 * 2 kg * 0.5^2
     # A body with its own inertia, offset along z: I_xx and I_yy grow by m d^2 about the combined COM.
-    c = dyn.RigidBody(1.0, (0, 0, 1.0), np.eye(3))
-    d = dyn.RigidBody(3.0, (0, 0, 0), 2 * np.eye(3))
-    cd = dyn.combine([c, d])
+    c = bodies.RigidBody(1.0, (0, 0, 1.0), np.eye(3))
+    d = bodies.RigidBody(3.0, (0, 0, 0), 2 * np.eye(3))
+    cd = bodies.combine([c, d])
     np.testing.assert_allclose(cd.com, [0, 0, 0.25])
     np.testing.assert_allclose(cd.inertia, np.diag([3 + 0.75, 3 + 0.75, 3.0]))  # 1 * 0.75^2 + 3 * 0.25^2
 
@@ -101,7 +102,7 @@ def test_constant_yaw_rate_with_the_com_on_the_axis_changes_nothing():
 
 def test_constant_yaw_rate_with_the_com_off_the_axis_is_centripetal():
     rate, offset = 0.6, np.array([0.2, -0.1, 0.5])
-    body = dyn.RigidBody(300.0, offset, np.diag([40.0, 50.0, 60.0]))
+    body = bodies.RigidBody(300.0, offset, np.diag([40.0, 50.0, 60.0]))
     result = dyn.leg_forces(P, P.neutral, vector(yaw=rate), mass=body)
     force, moment = reconstruct(P, P.neutral, result.forces)
     # The legs pull the COM toward the axis: m (-rate^2 r_horizontal), plus the weight.
@@ -148,7 +149,7 @@ def test_forces_reproduce_the_required_wrench(u, ud, udd, shape, mass):
     pose = P.neutral + u * (P.dof_max - P.dof_min) / 2
     assume(P.is_legal(pose))
     rates, accels = ud * P.velocity_max, udd * P.acceleration_max
-    body = dyn.RigidBody(mass, shape[6:9] * 0.5, spd(shape))
+    body = bodies.RigidBody(mass, shape[6:9] * 0.5, spd(shape))
     result = dyn.leg_forces(P, pose, rates, accels, mass=body)
     assert not result.singular
     force, moment = reconstruct(P, pose, result.forces)
@@ -237,10 +238,10 @@ def test_shapes_and_overrides():
     force, moment = dyn.required_wrench(P, poses)
     assert force.shape == moment.shape == (2, 3, 3)
     # A Dynamics override brings its own limits, gravity and head.
-    light = dyn.Dynamics(force_min=-500.0, force_max=1000.0, gravity=0.0, head=(0.0, 0.0, 0.0))
+    light = bodies.Dynamics(force_min=-500.0, force_max=1000.0, gravity=0.0, head=(0.0, 0.0, 0.0))
     result = dyn.leg_forces(P, P.neutral, mass=light)
     np.testing.assert_allclose(result.forces, 0, atol=1e-9)
-    heavy = dyn.leg_forces(P, P.neutral, mass=dyn.Dynamics(force_min=-500.0, force_max=1000.0))
+    heavy = dyn.leg_forces(P, P.neutral, mass=bodies.Dynamics(force_min=-500.0, force_max=1000.0))
     assert heavy.over_limit.all() and (heavy.force_min, heavy.force_max) == (-500.0, 1000.0)
     assert not dyn.rider_head(P, P.neutral, mass=light).specific_force.any()
 

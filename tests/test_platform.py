@@ -213,7 +213,7 @@ def without_dynamics(text):
 
 
 def test_dynamics_defaults_when_the_table_or_a_field_is_absent():
-    from nvmp.core.dynamics import Dynamics
+    from nvmp.core.bodies import Dynamics
 
     bare = loads_platform(without_dynamics(dumps_platform(P)), source="bare.toml")
     default = Dynamics()
@@ -236,7 +236,7 @@ def test_dynamics_defaults_when_the_table_or_a_field_is_absent():
 
 
 def test_dynamics_round_trip(tmp_path):
-    from nvmp.core.dynamics import Dynamics, RigidBody
+    from nvmp.core.bodies import Dynamics, RigidBody
 
     q = np.array([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]])
     custom = Dynamics(

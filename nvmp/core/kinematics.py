@@ -20,38 +20,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW, as_dofs
+from nvmp.core.rotations import rotation_matrices
 
 if TYPE_CHECKING:
-    from nvmp.core.platform import Platform
+    from nvmp.core.model import PlatformModel
 
 # Batches are processed in chunks this long: big enough that numpy's per-call overhead is
 # negligible, small enough that the (chunk, 18) working arrays stay in the CPU cache.
 _CHUNK = 16384
 
 
-def rotation_matrices(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Q = Rz(yaw) Ry(pitch) Rx(roll) for any broadcastable angles (rad) -> (..., 3, 3)."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    q = np.stack(
-        [
-            cy * cp,
-            cy * sp * sr - sy * cr,
-            cy * sp * cr + sy * sr,
-            sy * cp,
-            sy * sp * sr + cy * cr,
-            sy * sp * cr - cy * sr,
-            -sp,
-            cp * sr,
-            cp * cr,
-        ],
-        axis=-1,
-    )
-    return q.reshape(q.shape[:-1] + (3, 3))
-
-
-def positions(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def positions(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """Origin of the platform frame R' in the base frame R, (..., 3)."""
     dofs = as_dofs(dofs)
     return np.stack([dofs[..., SURGE], dofs[..., SWAY], dofs[..., HEAVE] + platform.home_height], axis=-1)
@@ -69,7 +48,7 @@ class InverseKinematics:
     rotations: np.ndarray  # (..., 3, 3) Q
 
 
-def inverse(platform: Platform, dofs: np.ndarray) -> InverseKinematics:
+def inverse(platform: PlatformModel, dofs: np.ndarray) -> InverseKinematics:
     """Full inverse kinematics: leg vectors, lengths, directions and joint positions in world."""
     dofs = as_dofs(dofs)
     q = rotation_matrices(dofs[..., ROLL], dofs[..., PITCH], dofs[..., YAW])
@@ -77,24 +56,6 @@ def inverse(platform: Platform, dofs: np.ndarray) -> InverseKinematics:
     legs = top - platform.base_joints
     lengths = np.sqrt(np.einsum("...ij,...ij->...i", legs, legs))
     return InverseKinematics(legs, lengths, legs / lengths[..., None], platform.base_joints, top, q)
-
-
-def _leg_map(platform: Platform) -> np.ndarray:
-    """(18, 13) matrix M so that M @ [Q as 9 entries, r, 1] = the six leg vectors, flattened.
-
-    Leg vector i, component j: sum_k Q[j, k] b[i, k] + r[j] - a[i, j]. Folding the whole of
-    eq. 4 into one matrix product lets BLAS do the work for a batch in a single call.
-    """
-    b, a = platform.platform_joints, platform.base_joints
-    m = np.zeros((18, 13))
-    for i in range(6):
-        for j in range(3):
-            row = 3 * i + j
-            m[row, 3 * j : 3 * j + 3] = b[i]
-            m[row, 9 + j] = 1.0
-            m[row, 12] = -a[i, j]
-    m[2::3, 12] += platform.home_height  # heave is measured from the settled position
-    return m
 
 
 def _pose_features(dofs: np.ndarray) -> np.ndarray:
@@ -126,7 +87,7 @@ def _pose_features(dofs: np.ndarray) -> np.ndarray:
     return x
 
 
-def one_pose_lengths(platform: Platform, pose: list[float]) -> list[float]:
+def one_pose_lengths(platform: PlatformModel, pose: list[float]) -> list[float]:
     """Leg lengths of one pose given as six Python floats, as a list of six floats.
 
     A batch of one would pay the per-call overhead of ~30 numpy operations; plain floats for the
@@ -145,7 +106,7 @@ def one_pose_lengths(platform: Platform, pose: list[float]) -> list[float]:
     return [math.sqrt(v[i] * v[i] + v[i + 1] * v[i + 1] + v[i + 2] * v[i + 2]) for i in range(0, 18, 3)]
 
 
-def leg_lengths(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def leg_lengths(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """The six leg lengths (m) for poses of shape (..., 6) -> (..., 6); the fast path."""
     dofs = as_dofs(dofs)
     if dofs.size == 6:
@@ -221,7 +182,7 @@ def _linear(v: np.ndarray) -> np.ndarray:
     return np.stack([v[..., SURGE], v[..., SWAY], v[..., HEAVE]], axis=-1)
 
 
-def jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def jacobian(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """d(leg lengths)/d(DOFs), (..., 6, 6): row = leg, column = DOF in NVMP order.
 
     From rho_i' = u_i . (v + omega x p_i) with p_i = Q b_i: the translational columns are the
@@ -230,7 +191,7 @@ def jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     return _lengths_and_jacobian(platform, dofs)[1]
 
 
-def _lengths_and_jacobian(platform: Platform, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _lengths_and_jacobian(platform: PlatformModel, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Leg lengths and the DOF Jacobian from one inverse-kinematics pass (Newton needs both)."""
     ik = inverse(platform, dofs)
     p = ik.platform_joints - positions(platform, dofs)[..., None, :]
@@ -244,7 +205,7 @@ def _lengths_and_jacobian(platform: Platform, dofs: np.ndarray) -> tuple[np.ndar
     return ik.lengths, j
 
 
-def twist_jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def twist_jacobian(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """Leg rates from the platform twist, (..., 6, 6): columns vx, vy, vz, and wx, wy, wz times L.
 
     The angular columns are divided by the platform's characteristic length L (mean radius of
@@ -257,13 +218,13 @@ def twist_jacobian(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     return np.concatenate([ik.directions, moment], axis=-1)
 
 
-def condition_number(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def condition_number(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """2-norm condition number of the (unit-consistent) twist Jacobian: large near singularity."""
     return np.linalg.cond(twist_jacobian(platform, dofs))
 
 
 def leg_rates(
-    platform: Platform, dofs: np.ndarray, dof_rates: np.ndarray, dof_accels: np.ndarray | None = None
+    platform: PlatformModel, dofs: np.ndarray, dof_rates: np.ndarray, dof_accels: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Leg velocities and accelerations (..., 6) from DOFs and their first and second derivatives.
 
@@ -315,7 +276,7 @@ class ForwardKinematics:
 
 
 def forward(
-    platform: Platform,
+    platform: PlatformModel,
     lengths: np.ndarray,
     guess: np.ndarray | None = None,
     tolerance: float = 1e-10,

@@ -8,16 +8,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nvmp.core.dofs import DOF_NAMES, as_dofs
+from nvmp.core.kinematics import jacobian, leg_lengths
 
 if TYPE_CHECKING:
-    from nvmp.core.platform import Platform
+    from nvmp.core.model import PlatformModel
 
 # A leg counts as legal this close outside its limit (m). It absorbs floating-point rounding
 # (the settled pose puts every leg exactly at its minimum) and is far below anything mechanical.
 LEG_TOLERANCE = 1e-9
 
 
-def leg_bounds(platform: Platform) -> tuple[float, float]:
+def leg_bounds(platform: PlatformModel) -> tuple[float, float]:
     """The shortest and longest leg lengths that count as legal (limits widened by LEG_TOLERANCE).
 
     Every legality test in NVMP (scaling, the simulator's red legs, analysis) uses these bounds.
@@ -54,7 +55,7 @@ class LegLimitReport:
         return out
 
 
-def check_leg_lengths(platform: Platform, lengths: np.ndarray) -> LegLimitReport:
+def check_leg_lengths(platform: PlatformModel, lengths: np.ndarray) -> LegLimitReport:
     """Compare leg lengths (..., 6) with the platform's limits."""
     lengths = np.asarray(lengths, dtype=np.float64)
     below = platform.leg_min - lengths
@@ -70,12 +71,12 @@ def check_leg_lengths(platform: Platform, lengths: np.ndarray) -> LegLimitReport
     )  # fmt: skip
 
 
-def check_pose(platform: Platform, dofs: np.ndarray) -> LegLimitReport:
+def check_pose(platform: PlatformModel, dofs: np.ndarray) -> LegLimitReport:
     """Leg-limit verdict for poses (..., 6)."""
-    return check_leg_lengths(platform, platform.leg_lengths(dofs))
+    return check_leg_lengths(platform, leg_lengths(platform, dofs))
 
 
-def clamp_dofs(platform: Platform, dofs: np.ndarray) -> np.ndarray:
+def clamp_dofs(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     """Clamp each DOF to the platform's software excursion limits; NaN becomes neutral.
 
     This is the paper's first step before DOF scaling. A NaN (a broken input) cannot be clamped
@@ -93,7 +94,7 @@ def clamp_dofs(platform: Platform, dofs: np.ndarray) -> np.ndarray:
     return np.minimum(out, platform.dof_max, out=out)
 
 
-def dof_violations(platform: Platform, dofs: np.ndarray) -> list[str]:
+def dof_violations(platform: PlatformModel, dofs: np.ndarray) -> list[str]:
     """Messages for each DOF of one pose outside the software excursion limits."""
     dofs = as_dofs(dofs)
     out = []
@@ -103,7 +104,7 @@ def dof_violations(platform: Platform, dofs: np.ndarray) -> list[str]:
     return out
 
 
-def envelope_leg_rates(platform: Platform) -> tuple[float, float]:
+def envelope_leg_rates(platform: PlatformModel) -> tuple[float, float]:
     """The leg speed (m/s) and acceleration (m/s^2) the DOF envelope can ask for at neutral.
 
     No actuator rating of the 6DOF2000E is public; these are the largest |dL/dt| and |d2L/dt2|
@@ -112,8 +113,6 @@ def envelope_leg_rates(platform: Platform) -> tuple[float, float]:
     acceleration left out). Motion inside the envelope stays inside them near neutral; the
     charts draw them as the legs' limits, and they flag motion that is beyond the envelope.
     """
-    from nvmp.core.kinematics import jacobian
-
     j = np.abs(jacobian(platform, platform.neutral))
     v = np.maximum(np.abs(platform.velocity_min), np.abs(platform.velocity_max))
     a = np.maximum(np.abs(platform.acceleration_min), np.abs(platform.acceleration_max))

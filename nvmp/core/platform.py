@@ -1,4 +1,5 @@
-"""The platform model: joint geometry, leg limits, DOF software limits, neutral and park poses.
+"""`Platform`: the platform model (its numbers, in nvmp/core/model.py) with its kinematics, limit
+checks and description as methods, the object the rest of NVMP passes around.
 
 A `Platform` is immutable; every kinematic function takes one. It is built in memory: reading
 and writing platform files (and the default, the Moog 6DOF2000E fitted by
@@ -8,13 +9,12 @@ scripts/fit_moog_6dof2000e.py) is the formats layer's job, in nvmp/formats/platf
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from nvmp.core import kinematics, limits
 from nvmp.core.dofs import as_dofs
-from nvmp.core.dynamics import Dynamics, leg_forces
+from nvmp.core.dynamics import leg_forces
+from nvmp.core.model import PlatformModel
 
 
 class ForwardKinematicsError(ValueError):
@@ -31,55 +31,10 @@ class ForwardKinematicsError(ValueError):
         self.result = result
 
 
-@dataclass(frozen=True, eq=False)
-class Platform:
-    """A 6-6 Stewart platform. Arrays are in SI units, DOFs in NVMP order (see nvmp.core.dofs)."""
-
-    name: str
-    base_joints: np.ndarray  # (6, 3) m, a_i in the base frame R
-    platform_joints: np.ndarray  # (6, 3) m, b_i in the platform frame R'
-    home_height: float  # m, height of R' above R when heave = 0 (settled)
-    leg_min: float  # m
-    leg_max: float  # m
-    dof_min: np.ndarray  # (6,) software excursion limits, absolute (heave from settled)
-    dof_max: np.ndarray  # (6,)
-    velocity_min: np.ndarray  # (6,) rad/s, m/s
-    velocity_max: np.ndarray  # (6,)
-    acceleration_min: np.ndarray  # (6,) rad/s^2, m/s^2
-    acceleration_max: np.ndarray  # (6,)
-    neutral: np.ndarray  # (6,) the pose "Proceed to neutral" goes to; scaling scales about it
-    park: np.ndarray  # (6,) the settled pose
-    letters: tuple[str, ...] = ("A", "B", "C", "D", "E", "F")
-    colors: tuple[str, ...] = ("#e6194b", "#f58231", "#ffe119", "#3cb44b", "#4363d8", "#911eb4")
-    description: str = ""
-    # Ride-file layout defaults for this platform ([ride] table: byte_order, channel_order, header,
-    # rate_hz, span); nvmp.formats.ride.RideLayout.from_dict validates it. Empty: NVMP's defaults.
-    ride_layout: dict = field(default_factory=dict)
-    # Masses, inertias, rider head and leg force limits ([dynamics] table; nvmp.core.dynamics has the
-    # model and the documented default assumptions). None: the defaults.
-    dynamics: Dynamics = field(default_factory=Dynamics)
-    # Derived once, used on every frame.
-    _leg_map: np.ndarray = field(init=False, repr=False)
-    characteristic_length: float = field(init=False, repr=False)
-    assembly_mode: float = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        for name in (
-            "base_joints", "platform_joints", "dof_min", "dof_max", "velocity_min", "velocity_max",
-            "acceleration_min", "acceleration_max", "neutral", "park",
-        ):  # fmt: skip
-            arr = np.array(getattr(self, name), dtype=np.float64)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-        object.__setattr__(self, "letters", tuple(self.letters))
-        object.__setattr__(self, "colors", tuple(self.colors))
-        if self.dynamics is None:
-            object.__setattr__(self, "dynamics", Dynamics())
-        object.__setattr__(self, "_leg_map", kinematics._leg_map(self))
-        radius = float(np.mean(np.linalg.norm(self.platform_joints[:, :2], axis=1)))
-        object.__setattr__(self, "characteristic_length", radius if radius > 0 else 1.0)
-        det = np.linalg.det(kinematics.twist_jacobian(self, self.neutral))
-        object.__setattr__(self, "assembly_mode", float(np.sign(det)))
+class Platform(PlatformModel):
+    """A 6-6 Stewart platform: the model's numbers (fields in nvmp/core/model.py) and its kinematics,
+    limit checks and description as methods. Immutable; build one with its fields, or read a file
+    with nvmp.formats.platform_file (`default_platform`, `load_platform`)."""
 
     # ---- kinematics ---------------------------------------------------------------------
     def leg_lengths(self, dofs: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Rotation helpers for the scene: rotation matrices to quaternions, and leg orientations.
+"""Rotation helpers: Euler angles to rotation matrices, rotation matrices to quaternions, leg orientations.
 
 Quaternions are (w, x, y, z), viser's `wxyz` order. Vectorised over any leading shape.
 """
@@ -6,6 +6,28 @@ Quaternions are (w, x, y, z), viser's `wxyz` order. Vectorised over any leading 
 from __future__ import annotations
 
 import numpy as np
+
+
+def rotation_matrices(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Q = Rz(yaw) Ry(pitch) Rx(roll) for any broadcastable angles (rad) -> (..., 3, 3)."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    q = np.stack(
+        [
+            cy * cp,
+            cy * sp * sr - sy * cr,
+            cy * sp * cr + sy * sr,
+            sy * cp,
+            sy * sp * sr + cy * cr,
+            sy * sp * cr - cy * sr,
+            -sp,
+            cp * sr,
+            cp * cr,
+        ],
+        axis=-1,
+    )
+    return q.reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_wxyz(q: np.ndarray) -> np.ndarray:

@@ -52,8 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nvmp.core.bodies import Dynamics, RigidBody
 from nvmp.core.dofs import DOF_NAMES
-from nvmp.core.dynamics import Dynamics, RigidBody
 from nvmp.core.kinematics import condition_number
 from nvmp.core.platform import Platform
 
