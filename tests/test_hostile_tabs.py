@@ -156,7 +156,8 @@ def test_a_closed_tab_lets_go_of_its_ride_and_history_at_once(app, tmp_path):
     assert view.panel.upload.value is None  # viser's copy of the upload is not kept
     tab.close()
     wait_for(lambda: session.playback is None, what="the session to be freed")
-    assert session.history.capacity <= 60
+    with session.lock:  # Session.close sets playback before history, both under its lock
+        assert session.history.capacity <= 60
 
 
 @pytest.mark.parametrize("size", ["1200", None, "abc", 1.5e6, [1]], ids=repr)
