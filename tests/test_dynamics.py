@@ -1,4 +1,4 @@
-"""Rigid-body inverse dynamics (nvmp.dynamics) against cases with known answers."""
+"""Rigid-body inverse dynamics (nvmp.core.dynamics) against cases with known answers."""
 
 import math
 
@@ -8,12 +8,13 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform
-from nvmp import dynamics as dyn
-from nvmp import kinematics as kin
-from nvmp.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp import Platform, default_platform
+from nvmp.core import bodies
+from nvmp.core import dynamics as dyn
+from nvmp.core import kinematics as kin
+from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 
-P = Platform.default()
+P = default_platform()
 G = 9.80665
 BODY = P.dynamics.body  # flying frame + payload, COM on the axis
 M = BODY.mass
@@ -53,16 +54,16 @@ def test_defaults_are_the_documented_assumptions():
 
 
 def test_combined_uses_the_parallel_axis_theorem():
-    a = dyn.RigidBody(2.0, (0.5, 0, 0), np.zeros((3, 3)))
-    b = dyn.RigidBody(2.0, (-0.5, 0, 0), np.zeros((3, 3)))
-    both = dyn.combine([a, b])
+    a = bodies.RigidBody(2.0, (0.5, 0, 0), np.zeros((3, 3)))
+    b = bodies.RigidBody(2.0, (-0.5, 0, 0), np.zeros((3, 3)))
+    both = bodies.combine([a, b])
     assert both.mass == 4.0
     np.testing.assert_allclose(both.com, 0)
     np.testing.assert_allclose(both.inertia, np.diag([0, 1.0, 1.0]))  # 2 * 2 kg * 0.5^2
     # A body with its own inertia, offset along z: I_xx and I_yy grow by m d^2 about the combined COM.
-    c = dyn.RigidBody(1.0, (0, 0, 1.0), np.eye(3))
-    d = dyn.RigidBody(3.0, (0, 0, 0), 2 * np.eye(3))
-    cd = dyn.combine([c, d])
+    c = bodies.RigidBody(1.0, (0, 0, 1.0), np.eye(3))
+    d = bodies.RigidBody(3.0, (0, 0, 0), 2 * np.eye(3))
+    cd = bodies.combine([c, d])
     np.testing.assert_allclose(cd.com, [0, 0, 0.25])
     np.testing.assert_allclose(cd.inertia, np.diag([3 + 0.75, 3 + 0.75, 3.0]))  # 1 * 0.75^2 + 3 * 0.25^2
 
@@ -101,7 +102,7 @@ def test_constant_yaw_rate_with_the_com_on_the_axis_changes_nothing():
 
 def test_constant_yaw_rate_with_the_com_off_the_axis_is_centripetal():
     rate, offset = 0.6, np.array([0.2, -0.1, 0.5])
-    body = dyn.RigidBody(300.0, offset, np.diag([40.0, 50.0, 60.0]))
+    body = bodies.RigidBody(300.0, offset, np.diag([40.0, 50.0, 60.0]))
     result = dyn.leg_forces(P, P.neutral, vector(yaw=rate), mass=body)
     force, moment = reconstruct(P, P.neutral, result.forces)
     # The legs pull the COM toward the axis: m (-rate^2 r_horizontal), plus the weight.
@@ -148,14 +149,14 @@ def test_forces_reproduce_the_required_wrench(u, ud, udd, shape, mass):
     pose = P.neutral + u * (P.dof_max - P.dof_min) / 2
     assume(P.is_legal(pose))
     rates, accels = ud * P.velocity_max, udd * P.acceleration_max
-    body = dyn.RigidBody(mass, shape[6:9] * 0.5, spd(shape))
+    body = bodies.RigidBody(mass, shape[6:9] * 0.5, spd(shape))
     result = dyn.leg_forces(P, pose, rates, accels, mass=body)
     assert not result.singular
     force, moment = reconstruct(P, pose, result.forces)
     scale = np.linalg.norm(result.force) + np.linalg.norm(result.moment) / P.characteristic_length
     assert np.abs(force - result.force).max() <= 1e-9 * scale
     assert np.abs(moment - result.moment).max() <= 1e-9 * scale * P.characteristic_length
-    # The wrench itself, from an independent (n, 3, 3) implementation on nvmp.kinematics.
+    # The wrench itself, from an independent (n, 3, 3) implementation on nvmp.core.kinematics.
     q = kin.rotation_matrices(*pose[:3])
     w, alpha = kin._angular(pose, rates, accels)
     rho = q @ body.com
@@ -194,7 +195,7 @@ def test_angular_acceleration_matches_finite_differences(theta, rate, accel):
     w_hat = (plus.rotation - minus.rotation) / (2 * h) @ m0.rotation.T
     np.testing.assert_allclose(w_hat, -w_hat.T, atol=1e-7)
     np.testing.assert_allclose([w_hat[2, 1], w_hat[0, 2], w_hat[1, 0]], m0.angular_velocity, atol=1e-7)
-    # Same as nvmp.kinematics (whose E_dot formula this is).
+    # Same as nvmp.core.kinematics (whose E_dot formula this is).
     w, alpha = kin._angular(*pose_at(0.0))
     np.testing.assert_allclose(m0.angular_velocity, w, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(m0.angular_acceleration, alpha, rtol=1e-13, atol=1e-14)
@@ -237,10 +238,10 @@ def test_shapes_and_overrides():
     force, moment = dyn.required_wrench(P, poses)
     assert force.shape == moment.shape == (2, 3, 3)
     # A Dynamics override brings its own limits, gravity and head.
-    light = dyn.Dynamics(force_min=-500.0, force_max=1000.0, gravity=0.0, head=(0.0, 0.0, 0.0))
+    light = bodies.Dynamics(force_min=-500.0, force_max=1000.0, gravity=0.0, head=(0.0, 0.0, 0.0))
     result = dyn.leg_forces(P, P.neutral, mass=light)
     np.testing.assert_allclose(result.forces, 0, atol=1e-9)
-    heavy = dyn.leg_forces(P, P.neutral, mass=dyn.Dynamics(force_min=-500.0, force_max=1000.0))
+    heavy = dyn.leg_forces(P, P.neutral, mass=bodies.Dynamics(force_min=-500.0, force_max=1000.0))
     assert heavy.over_limit.all() and (heavy.force_min, heavy.force_max) == (-500.0, 1000.0)
     assert not dyn.rider_head(P, P.neutral, mass=light).specific_force.any()
 
@@ -326,9 +327,9 @@ def test_pitch_acceleration_through_a_whole_sampled_motion():
     )
 )
 def test_the_live_loops_frame_dynamics_equals_the_general_path(arrays):
-    from nvmp.dynamics import frame_dynamics, platform_motion, solve_dynamics
+    from nvmp.core.dynamics import frame_dynamics, platform_motion, solve_dynamics
 
-    p = Platform.default()
+    p = default_platform()
     x, v, a = (np.array(values).reshape(-1, 6) for values in arrays)
     x = x * [1, 1, 1, 0.4, 0.6, 0.6] + p.neutral  # near neutral: mostly legal, some beyond the legs
     fast = frame_dynamics(p, p.inverse(x), kin.positions(p, x), x, v, a)

@@ -13,16 +13,16 @@ import pytest
 from conftest import RawTab, free_port, wait_for
 from websockets.exceptions import ConnectionClosed
 
-from nvmp import Platform
-from nvmp.dofs import ROLL
-from nvmp.ride import read_ride
-from nvmp.server import DEMO_RIDE, App
-from nvmp.viser_adapter import DELIVER_BURST, DELIVER_RATE, check_internals, handle_uuid
+from nvmp import default_platform
+from nvmp.core.dofs import ROLL
+from nvmp.formats.ride import read_ride
+from nvmp.web.server import DEMO_RIDE, App
+from nvmp.web.viser_adapter import DELIVER_BURST, DELIVER_RATE, check_internals, handle_uuid
 
 
 @pytest.fixture(scope="module")
 def app():
-    platform = Platform.default()
+    platform = default_platform()
     ride = read_ride(DEMO_RIDE, platform)
     server = App(platform, "127.0.0.1", free_port(), verbose=False, joystick=None, ride=ride)
     yield server
@@ -156,7 +156,8 @@ def test_a_closed_tab_lets_go_of_its_ride_and_history_at_once(app, tmp_path):
     assert view.panel.upload.value is None  # viser's copy of the upload is not kept
     tab.close()
     wait_for(lambda: session.playback is None, what="the session to be freed")
-    assert session.history.capacity <= 60
+    with session.lock:  # Session.close sets playback before history, both under its lock
+        assert session.history.capacity <= 60
 
 
 @pytest.mark.parametrize("size", ["1200", None, "abc", 1.5e6, [1]], ids=repr)
