@@ -65,7 +65,7 @@ def test_legal_ride_has_nothing_to_report():
 def test_surge_025_for_100_frames():
     ride = surge_ride()
     cycles = len(heuristic_trace(P, ride[150])) - 1
-    assert cycles == 7  # README: a 0.25 m surge takes 7 cycles on this model
+    assert cycles == 7  # docs/scaling.md: a 0.25 m surge takes 7 cycles on this model
     a = analyze(P, ride)
     assert a.frames == 300 and a.violated == 100
     assert a.max_dml == pytest.approx(0.07) and a.avg_dml == pytest.approx(0.07)

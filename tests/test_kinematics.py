@@ -97,7 +97,7 @@ def test_inverse_returns_consistent_geometry():
     np.testing.assert_allclose(ik.directions * ik.lengths[..., None], ik.leg_vectors)
 
 
-# ---- sign conventions: one test per row of the README table --------------------------------
+# ---- sign conventions: one test per row of the table in docs/conventions.md --------------------------------
 def joints_world(q):
     return P.inverse(q).platform_joints
 

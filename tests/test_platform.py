@@ -56,7 +56,7 @@ def test_default_geometry_meets_the_published_constraints():
 
 
 def test_pure_surge_and_sway_fall_short_of_the_envelope_as_documented():
-    # A pure-DOF model with this stroke cannot reach +-0.26 m (README, fit script output).
+    # A pure-DOF model with this stroke cannot reach +-0.26 m (docs/platforms.md, fit script output).
     surge = scale(P, [0, 0, 0, 0.2286, 0.259, 0], method="exact").dofs[4]
     sway = scale(P, [0, 0, 0, 0.2286, 0, 0.259], method="exact").dofs[5]
     assert 0.18 < surge < 0.259 and 0.16 < sway < 0.259

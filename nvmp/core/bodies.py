@@ -52,7 +52,7 @@ def combine(bodies: tuple[RigidBody, ...] | list[RigidBody]) -> RigidBody:
 
 
 # Defaults [A]: Moog publishes no mass data for the 6DOF2000E (it is sold as a payload class of
-# about 1000 kg). Platform frame origin = centre of the platform joint plane (README conventions).
+# about 1000 kg). Platform frame origin = centre of the platform joint plane (docs/conventions.md).
 # - flying frame 150 kg [A]: a welded steel frame about 1.2 m across carrying the six top joints;
 #   COM 5 cm above the joint plane, inertia of a uniform box 1.2 x 1.2 x 0.1 m (m (a^2 + b^2) / 12).
 # - payload 400 kg [A]: cabin with seat, screens and controls 320 kg plus an 80 kg rider, a box

@@ -1,7 +1,7 @@
 """Inverse and forward kinematics of a 6-6 Stewart platform (paper eq. 3-8).
 
 Every function works on any leading batch shape: DOFs of shape (..., 6) give leg lengths of shape
-(..., 6). Conventions (see README, "Conventions"):
+(..., 6). Conventions (see docs/conventions.md):
 
 - base frame R: right-handed, X forward (surge), Y left (sway), Z up (heave), origin at the centre
   of the base joint plane; the platform frame R' moves with the flying frame.

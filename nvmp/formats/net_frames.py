@@ -12,7 +12,7 @@ Frame, 32 bytes, big-endian (struct ">4sI6f"):
     24      4     float32 surge (m, + forward)
     28      4     float32 sway (m, + left)
 
-DOFs in NVMP's order, units and conventions (README "Conventions"). No flags or spare word: a
+DOFs in NVMP's order, units and conventions (docs/conventions.md). No flags or spare word: a
 future layout gets another magic. A frame is only a target: the receiving platform follows it
 within its velocity and acceleration limits, clamped and DOF-scaled like every input, so a frame
 out of range moves nothing out of range. Pure: bytes in, bytes out.

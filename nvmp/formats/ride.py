@@ -2,7 +2,7 @@
 
 A ride is a sequence of frames, one every 1/`rate_hz` s (60 Hz for Moog rides), each the six DOFs.
 In memory (`Ride.dofs`) frames are always NVMP order roll, pitch, yaw (rad), heave, surge, sway (m),
-SI units, heave measured up from the settled position (see nvmp.core.dofs and the README "Conventions").
+SI units, heave measured up from the settled position (see nvmp.core.dofs and docs/conventions.md).
 The codecs are pure functions on bytes and str; `read_ride`, `write_ride` and `decode_upload` are
 thin wrappers for files and browser uploads. Every problem with the input raises `RideError`, whose
 message is one line "<source>: <problem>" naming the file and what is wrong with it.
@@ -43,7 +43,7 @@ Note that neutral itself lies half-way between counts 32767 and 32768: it encode
 (round half to even) and reads back as neutral + half a step.
 
 Counts increase with NVMP's positive direction for every DOF. Moog's own interface is z-down with
-Y right (its pitch, yaw, sway and heave have the opposite sign, README "Conventions"); whether its
+Y right (its pitch, yaw, sway and heave have the opposite sign, docs/conventions.md); whether its
 ride files follow that is not known, so no sign flip is applied [A].
 
 Optional NVMP header (layout.header == "nvmp"; NVMP's own, not Moog's), always big-endian whatever

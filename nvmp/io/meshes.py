@@ -6,7 +6,7 @@ passenger cabin and model computer, and the coloured reference spheres at the ba
 cylinder and the top of each piston. Everything is derived from a `Platform`, so a user-defined
 platform gets its own model; sizes of details scale with the platform (`_size`).
 
-Parts and their frames (see README, "Conventions": X forward, Y left, Z up):
+Parts and their frames (see docs/conventions.md: X forward, Y left, Z up):
 
 - "base", "base_joints", "computer": base frame R (base joints in z = 0, the plate below it).
 - "frame", "top_joints", "cabin": platform frame R' (platform joints in z = 0, frame above).
