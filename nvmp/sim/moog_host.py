@@ -207,12 +207,34 @@ class SafetyGate:
             # (a late command then brakes harder in real time: the rare price of legality).
             moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity, dt, window)[0], elapsed)
             if (dt == self.dt and window == dt) or not self._safe(pose, velocity):
-                moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity)[0], self.dt)
+                moog, pose, velocity = self._along_verified_path(dt, elapsed)
             if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
                 moog, pose, velocity = self.moog, self.pose, np.zeros(6)
                 verdict = "stopped"
         self.moog, self.pose, self.velocity, self.gap = moog, pose, velocity, dt
         return moog.copy(), verdict
+
+    def _along_verified_path(self, dt: float, elapsed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Brake along the stopping path the previous command verified, as far as it goes in `dt`.
+
+        The path's poses are one period apart; a late command (dt > one period) takes the point
+        that far along it (between two verified poses), so the base sees the braking go on at
+        its rate instead of a period's step spread over the longer gap (a harder braking in real
+        time: 1.35x the acceleration limit was seen). That point is sent only if it and its own
+        stopping path are legal; otherwise the path's next verified pose, as before."""
+        path = self._stopping_path(self.pose, self.velocity)  # path[j] is j + 1 periods ahead
+        if dt > self.dt and len(path) >= 2:
+            at = dt / self.dt - 1.0
+            j = int(at)
+            if j + 1 < len(path):
+                point = path[j] + (at - j) * (path[j + 1] - path[j])
+                ahead = (path[j + 1] - path[j]) / self.dt  # the rate the path goes on at
+            else:
+                point, ahead = path[-1], np.zeros(6)  # at rest by then
+            moog, pose, _ = self._take(point, elapsed)
+            if self._safe(pose, ahead):
+                return moog, pose, ahead
+        return self._take(path[0] if len(path) else self.pose, self.dt)
 
     def _safe(self, pose: np.ndarray, velocity: np.ndarray) -> bool:
         """Legal, and so is every pose of braking to rest from it."""
