@@ -70,16 +70,28 @@ def test_a_signal_completes_every_recording_and_exits_quickly(tmp_path, signum):
     assert all(len(r) == 7 for r in rows)
 
 
-def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
+TOKEN = "t0ken-for-tests"
+
+
+def serve_to_a_base(tmp_path: Path) -> tuple[subprocess.Popen, RawTab, FakeBase]:
+    """A server whose output goes to a fake base, and one tab (not yet armed)."""
     fake = FakeBase(engage_packets=5, park_packets=3)
     host, udp = fake.address
-    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", "t0ken-for-tests")
-    tab = RawTab(port, decode=True)
+    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", TOKEN)
+    return proc, RawTab(port, decode=True), fake
+
+
+def arm_and_stream(tab: RawTab, fake: FakeBase) -> None:
+    tab.set("Operator token", TOKEN)
+    time.sleep(0.3)
+    tab.set("Arm: send this platform to the motion base", True)
+    wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
+
+
+def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
+    proc, tab, fake = serve_to_a_base(tmp_path)
     try:
-        tab.set("Operator token", "t0ken-for-tests")
-        time.sleep(0.3)
-        tab.set("Arm: send this platform to the motion base", True)
-        wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
+        arm_and_stream(tab, fake)
         sent = time.perf_counter()
         seconds, err = stop(proc, signal.SIGTERM)
         words = [w for w, _ in fake.received()]
@@ -94,16 +106,10 @@ def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
 
 
 def test_a_second_signal_while_shutting_down_still_parks_first_and_completes_the_recording(tmp_path):
-    fake = FakeBase(engage_packets=5, park_packets=3)
-    host, udp = fake.address
-    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", "t0ken-for-tests")
-    tab = RawTab(port, decode=True)
+    proc, tab, fake = serve_to_a_base(tmp_path)
     try:
         tab.set("Start recording", True)
-        tab.set("Operator token", "t0ken-for-tests")
-        time.sleep(0.3)
-        tab.set("Arm: send this platform to the motion base", True)
-        wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
+        arm_and_stream(tab, fake)
         sent = time.perf_counter()
         proc.send_signal(signal.SIGTERM)
         time.sleep(0.02)
