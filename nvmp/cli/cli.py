@@ -233,8 +233,7 @@ def _host_port(text: str) -> tuple[str, int]:
 
 
 def cmd_meshes(args: argparse.Namespace) -> int:
-    from nvmp.io.meshes import slug, write_meshes
-    from nvmp.web.server import MESH_ROOT
+    from nvmp.io.meshes import MESH_ROOT, slug, write_meshes
 
     platform = _platform(args)
     out = Path(args.out) if args.out else MESH_ROOT / slug(platform.name)

@@ -33,7 +33,7 @@ from nvmp.io import ports
 from nvmp.io.heap import give_back_memory, keep_large_blocks_separate
 from nvmp.io.jobs import JobPool
 from nvmp.io.joystick import JoystickService, pygame_backend
-from nvmp.io.meshes import load_or_build, slug
+from nvmp.io.meshes import MESH_ROOT, load_or_build, slug
 from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
 from nvmp.io.ports import lan_addresses
 from nvmp.sim.moog_base import ENGAGE_DELAY, WATCHDOG_S
@@ -46,7 +46,6 @@ from nvmp.web.viser_adapter import FrameSender, connection_done, install_inbound
 
 RATE_HZ = 60.0
 STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
-MESH_ROOT = Path(__file__).resolve().parents[2] / "meshes"  # the repository's meshes/
 RIDES_ROOT = Path(__file__).resolve().parents[2] / "rides"  # the repository's rides/
 DEMO_RIDE = RIDES_ROOT / "daytona.ride"  # the ride every tab is offered (a race car is fun to watch)
 # The signals that end a server. Each takes the Ctrl+C path (park, complete recordings, exit):
