@@ -14,10 +14,7 @@ name and shape suggest.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import sys
-import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +30,7 @@ from nvmp.formats.joystick_mapping import (
     preset_for,
     validate_mapping,
 )
+from nvmp.io.files import write_atomically
 from nvmp.sim.session import Session
 
 POLL_HZ = 60.0
@@ -288,35 +286,8 @@ class JoystickService:
             raise OSError("this server was started without a joystick mappings folder")
         text = dumps_mapping(validate_mapping(mapping))
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as file:
-                if hasattr(os, "fchmod"):
-                    os.fchmod(file.fileno(), 0o644)  # mkstemp's 0600 would hide it from other users
-                file.write(text)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
-        _fsync_folder(path.parent)
+        write_atomically(path, text, durable=True)
         return path
-
-
-def _fsync_folder(folder: Path) -> None:
-    """Make a rename durable (POSIX; elsewhere, or on a file system that refuses, skip it)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def pygame_backend() -> JoystickBackend:

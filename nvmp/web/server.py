@@ -16,7 +16,6 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -30,6 +29,7 @@ from nvmp.core.platform import Platform
 from nvmp.formats.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.formats.ride import Ride
 from nvmp.io import ports
+from nvmp.io.files import write_atomically
 from nvmp.io.heap import give_back_memory, keep_large_blocks_separate
 from nvmp.io.jobs import JobPool
 from nvmp.io.joystick import JoystickService, pygame_backend
@@ -408,24 +408,6 @@ class App:
                 self.jobs.close()
             finally:
                 self.server.stop()
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Replace `path` with `text` whole: a reader never sees half a file. The temporary file is
-    created exclusively with a random name beside it, so a symlink planted at a predictable name
-    cannot redirect the write to another file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # readable by a monitor running as another user (mkstemp makes 0600)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 class Shutdown(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error
