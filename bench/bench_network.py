@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from nvmp.formats.platform_file import default_platform
 from nvmp.io.network import MoogBaseService, NetworkRoles  # noqa: E402
-from nvmp.sim.session import Session, Simulation  # noqa: E402
+from nvmp.sim.session import Session
+from nvmp.sim.simulation import Simulation  # noqa: E402
 
 CMD = struct.Struct(">I6fI")
 NEUTRAL = (0.0, 0.0, -0.2286, 0.0, 0.0, 0.0)
@@ -81,7 +82,8 @@ def run_phase(label: str, seconds: float, traffic: str) -> dict:
     sim = Simulation(p)
     sessions = [sim.add(Session(p)) for _ in range(30)]
     for s in sessions[1:]:
-        s.machine_state, s.demo_phase = "demo", 37.0 * s.id
+        s.demo_phase = 37.0 * s.id
+        s.set_machine_state("demo")
     follower = sessions[0]
     base.claim(follower)
     follower.follow_network(base)

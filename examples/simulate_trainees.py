@@ -6,7 +6,7 @@ DOF scaling brings it back inside. Run: python examples/simulate_trainees.py
 
 from nvmp import default_platform
 from nvmp.core.dofs import PITCH, SURGE
-from nvmp.sim.session import Simulation
+from nvmp.sim.simulation import Simulation
 
 platform = default_platform()
 simulation = Simulation(platform)

@@ -18,7 +18,8 @@ from PIL import Image
 from nvmp import default_platform
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE
 from nvmp.formats.joystick_device import ScriptedBackend
-from nvmp.sim.session import DEFAULT_STEP_RAD
+from nvmp.io.network import THROTTLE_FIRST_S
+from nvmp.sim.session import DEFAULT_STEP_RAD, Phase
 from nvmp.web.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
 from nvmp.web.server import App, ServeError
 
@@ -73,7 +74,7 @@ class Trainee:
         self.session = view.session
         # The GUI is built and the platform has risen from park to neutral.
         self.page.wait_for_selector("text=Proceed to neutral", timeout=20_000)
-        wait_for(lambda: self.session.mode == "normal", what="the platform to rise to neutral")
+        wait_for(lambda: self.session.phase is Phase.NORMAL, what="the platform to rise to neutral")
 
     def settle(self, timeout=10.0):
         s = self.session
@@ -218,14 +219,14 @@ def test_park_button_settles_the_platform_smoothly(trainee):
     trainee.click_button("Park")
     heaves = []
     end = time.monotonic() + 15
-    while trainee.session.mode != "parked" and time.monotonic() < end:
+    while trainee.session.phase is not Phase.PARKED and time.monotonic() < end:
         heaves.append(float(trainee.session.last.dofs[HEAVE]))
         time.sleep(0.05)
-    assert trainee.session.mode == "parked"
+    assert trainee.session.phase is Phase.PARKED
     assert trainee.session.last.dofs[HEAVE] == pytest.approx(0.0, abs=1e-9)
     assert len(heaves) > 10 and np.all(np.diff(heaves) <= 1e-12)  # down, never a jump back up
     trainee.click_button("Proceed to neutral")
-    wait_for(lambda: trainee.session.mode == "normal", 15, "the rise to neutral")
+    wait_for(lambda: trainee.session.phase is Phase.NORMAL, 15, "the rise to neutral")
 
 
 def test_help_lists_the_hotkeys(trainee):
@@ -248,7 +249,7 @@ def test_two_tabs_are_independent(app, browser):
         a.page.keyboard.press("h")
         wait_for(lambda: a.session.target[HEAVE] > 0.27, 5, "h in the first tab")
         a.settle()
-        assert a.session.last.dofs[HEAVE] == pytest.approx(0.2786), (a.session.target, a.session.mode, a.session.pose)
+        assert a.session.last.dofs[HEAVE] == pytest.approx(0.2786), (a.session.target, a.session.phase, a.session.pose)
         assert b.session.last.dofs[HEAVE] == pytest.approx(0.2286)
     finally:
         a.close()
@@ -329,7 +330,7 @@ def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neu
     try:
         trainee.choose("Device", f"Browser test stick (#{stick})")
         s = trainee.session
-        wait_for(lambda: s.machine_state == "joystick" and s.joystick_device is not None, 10, "the device to attach")
+        wait_for(lambda: s.machine_state == "joystick" and s.stick.device is not None, 10, "the device to attach")
         JOYSTICKS.set_axis(stick, 0, 1.0)  # full right: roll to the software maximum
         JOYSTICKS.set_button(stick, 2, True)
         wait_for(lambda: s.pose[ROLL] == pytest.approx(p.dof_max[ROLL]), 10, "the roll")
@@ -338,7 +339,7 @@ def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neu
         trainee.screenshot("joystick.png")
         # A button mapped to record starts and stops a recording (the panel owns the files).
         JOYSTICKS.set_button(stick, 2, False)
-        s.set_joystick_mapping(s.joystick.mapping.with_button("record", 2))
+        s.set_joystick_mapping(s.stick.command.mapping.with_button("record", 2))
         time.sleep(0.1)
         JOYSTICKS.set_button(stick, 2, True)
         wait_for(lambda: s.recorder is not None, 10, "the record button to start recording")
@@ -465,6 +466,9 @@ def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_
         trainee.click_button("Arm: send this platform to the motion base")
         trainee.page.wait_for_selector("text=wrong operator token", timeout=10_000)
         assert not fake.received() and not app.output.host.armed
+        # A wrong token makes this tab wait THROTTLE_FIRST_S before any token is compared again
+        # (the right one neither): an operator who retypes faster than that is told to wait.
+        time.sleep(THROTTLE_FIRST_S + 0.1)
         box.fill("op-secret")
         box.press("Enter")
         panel = next(v.panel.network for v in app.views if v.session is s)

@@ -79,7 +79,7 @@ def test_nan_and_junk_in_number_boxes_are_refused_with_a_notice(app):
                 tab.send({"type": "GuiUpdateMessage", "uuid": handle_uuid(handle), "updates": {"value": bad}})
         tab.send({"type": "GuiUpdateMessage", "uuid": handle_uuid(panel.transport), "updates": {"value": "Play"}})
         wait_for(lambda: sum("Value refused" in n for n in tab.notifications) >= 6, what="the notices")
-        assert np.isfinite(view.session.target).all() and math.isfinite(view.session.step_m)
+        assert np.isfinite(view.session.target).all() and math.isfinite(view.session.settings.step_m)
         assert view.session.playback is not None and math.isfinite(view.session.playback.position)
         ticks = app.stats.ticks
         wait_for(lambda: app.stats.ticks > ticks + 30, what="the loop to go on")

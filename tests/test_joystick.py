@@ -33,7 +33,8 @@ from nvmp.formats.joystick_mapping import (
 )
 from nvmp.formats.platform_file import default_platform
 from nvmp.io.joystick import JoystickService
-from nvmp.sim.session import JOYSTICK_HOLD_S, RETURN_SPEED, Session, Simulation
+from nvmp.sim.session import JOYSTICK_HOLD_S, RETURN_SPEED, Phase, Session
+from nvmp.sim.simulation import Simulation
 
 P = default_platform()
 DT = 1 / 60
@@ -375,7 +376,7 @@ def test_unplug_mid_ride_holds_then_returns_to_neutral_and_replug_resumes():
     backend.unplug(stick)
     service.poll_once()
     assert session.notices and "unplugged" in session.notices[-1]
-    assert session.machine_state == "joystick" and session.joystick_device is None
+    assert session.machine_state == "joystick" and session.stick.device is None
     run(sim, service, JOYSTICK_HOLD_S * 0.8)
     np.testing.assert_allclose(session.pose, pitched, atol=1e-12)  # held (it was at rest)
     poses = []
@@ -411,7 +412,7 @@ def test_buttons_fire_once_per_press():
     service.poll_once()
     assert actions == ["park"]
     settle(sim, service, session)
-    assert session.mode == "parked"
+    assert session.phase is Phase.PARKED
 
 
 def test_rate_mode_neutral_button_glides_back_and_keeps_the_joystick():
@@ -532,7 +533,7 @@ def test_a_device_unplugged_while_its_mapping_loads_is_not_attached():
     unplug_while_loading(service, backend, stick)
     with pytest.raises(LookupError, match="no longer connected"):
         service.claim(session, stick)
-    assert service.holder(stick) is None and session.joystick_device is None
+    assert service.holder(stick) is None and session.stick.device is None
     run(sim, service, 10.0)
     assert session.machine_state == "keyboard"  # still the trainee's keyboard, holding its pose
     assert session.pose[ROLL] == pytest.approx(0.3, abs=1e-12)
@@ -551,7 +552,7 @@ def test_the_device_in_use_unplugged_while_reselected_holds_then_returns_to_neut
     unplug_while_loading(service, backend, stick)
     with pytest.raises(LookupError, match="no longer connected"):
         service.claim(session, stick)  # the tab selects it again: the device goes meanwhile
-    assert session.joystick_device is None and "unplugged" in session.notices[-1]
+    assert session.stick.device is None and "unplugged" in session.notices[-1]
     run(sim, service, JOYSTICK_HOLD_S * 0.8)
     np.testing.assert_allclose(session.pose, pitched, atol=1e-12)  # holds...
     run(sim, service, 6.0)
@@ -572,7 +573,7 @@ def test_a_release_while_the_mapping_loads_cancels_the_claim():
     service.load_mapping = tab_closed_meanwhile
     with pytest.raises(LookupError, match="released"):
         service.claim(closing, stick)
-    assert service.holder(stick) is None and closing.joystick_device is None
+    assert service.holder(stick) is None and closing.stick.device is None
     service.load_mapping = load
     service.claim(other, stick)  # the device is free for another tab
     assert service.holder(stick) is other
@@ -590,7 +591,7 @@ def test_a_failing_mapping_load_leaves_no_claim():
     load, service.load_mapping = service.load_mapping, broken
     with pytest.raises(RuntimeError):
         service.claim(first, stick)
-    assert service.holder(stick) is None and first.joystick_device is None
+    assert service.holder(stick) is None and first.stick.device is None
     service.load_mapping = load
     service.claim(second, stick)
     assert service.holder(stick) is second
@@ -614,7 +615,7 @@ def test_a_hostile_mapping_file_is_ignored_with_a_notice_and_the_preset_drives(t
     service.poll_once()
     settle(sim, service, session)
     mapping = service.claim(session, stick)
-    assert mapping == PRESETS["Generic 2-axis stick"] and session.joystick.mapping == mapping
+    assert mapping == PRESETS["Generic 2-axis stick"] and session.stick.command.mapping == mapping
     assert service.holder(stick) is session
     notice = session.notices[-1]
     assert notice.startswith("saved joystick mapping not used") and reason in notice and str(path) in notice
@@ -727,10 +728,10 @@ def client_sends(handle, value):
 )
 def test_the_panel_refuses_an_out_of_range_edit_and_keeps_the_previous_value(panel, control, value, field):
     panel, backend, service, sim, session, stick, notices = panel
-    before = session.joystick.mapping
+    before = session.stick.command.mapping
     client_sends(getattr(panel, control), value)
     panel._edit_axis()
-    assert session.joystick.mapping is before  # unchanged
+    assert session.stick.command.mapping is before  # unchanged
     assert len(notices) == 1 and notices[0][0] == "Mapping edit refused"
     assert f"axes[0].{field}: expected a number" in notices[0][1] and "\n" not in notices[0][1]
     assert getattr(panel, control).value == getattr(before.axes[0], field)  # the control shows it again
@@ -743,7 +744,7 @@ def test_the_panel_applies_a_valid_edit_and_refuses_unoffered_options(panel):
     panel, backend, service, sim, session, stick, notices = panel
     client_sends(panel.gain, 0.5)
     panel._edit_axis()
-    assert notices == [] and session.joystick.mapping.axes[0].gain == 0.5
+    assert notices == [] and session.stick.command.mapping.axes[0].gain == 0.5
     for handle, value, edit in [
         (panel.mode, "warp", lambda: panel._edit(mode=panel.mode.value)),
         (panel.drives, "spin", panel._edit_axis),
@@ -757,7 +758,7 @@ def test_the_panel_applies_a_valid_edit_and_refuses_unoffered_options(panel):
         assert notices[-1][0] == "Mapping edit refused", value
         assert handle.value != value  # the control shows the mapping in use again
     assert len(notices) == 6
-    assert session.joystick.mapping.axes[0].gain == 0.5 and session.joystick.mapping.mode == "position"
+    assert session.stick.command.mapping.axes[0].gain == 0.5 and session.stick.command.mapping.mode == "position"
     backend.set_axis(stick, 0, 1.0)
     run(sim, service, 4.0)
     assert session.pose[ROLL] == pytest.approx(P.neutral[ROLL] + 0.5 * (P.dof_max[ROLL] - P.neutral[ROLL]))
@@ -768,7 +769,7 @@ def test_the_panel_reports_a_save_that_fails_in_one_message(panel, tmp_path):
     panel._save()  # this server has no mappings folder
     assert notices[-1] == ("Mapping not saved", "this server was started without a joystick mappings folder")
     service.mappings_dir = tmp_path
-    session.set_joystick_mapping(session.joystick.mapping.with_axis(0, gain=math.nan))  # not through the panel
+    session.set_joystick_mapping(session.stick.command.mapping.with_axis(0, gain=math.nan))  # not through the panel
     panel._save()
     assert notices[-1][0] == "Mapping not saved" and "axes[0].gain" in notices[-1][1]
     assert list(tmp_path.iterdir()) == []

@@ -203,7 +203,8 @@ def test_end_to_end_virtual_device_drives_a_platform_through_plug_unplug_replug(
     from nvmp.core.dofs import PITCH, ROLL
     from nvmp.formats.platform_file import default_platform
     from nvmp.io.joystick import JoystickService
-    from nvmp.sim.session import JOYSTICK_HOLD_S, Session, Simulation
+    from nvmp.sim.session import JOYSTICK_HOLD_S, Phase, Session
+    from nvmp.sim.simulation import Simulation
 
     p = default_platform()
     service = JoystickService(lambda: backend)  # polled by hand: every SDL call on this thread
@@ -233,14 +234,14 @@ def test_end_to_end_virtual_device_drives_a_platform_through_plug_unplug_replug(
     run(0.2)
     vj.set_button(1, False)
     run(12.0)
-    assert session.mode == "parked"
+    assert session.phase is Phase.PARKED
     # Back into the joystick state; unplug mid-motion: hold, then neutral, with a notice.
     session.set_machine_state("joystick")
     run(5.0)
     np.testing.assert_allclose(session.pose, moved, atol=1e-3)
     vj.detach()
     run(JOYSTICK_HOLD_S * 0.5)
-    assert session.joystick_device is None and "unplugged" in session.notices[-1]
+    assert session.stick.device is None and "unplugged" in session.notices[-1]
     run(8.0)
     np.testing.assert_allclose(session.pose, p.neutral, atol=1e-12)
     # Replugged: a new instance id, nothing moves until it is selected again.

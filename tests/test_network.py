@@ -34,7 +34,8 @@ from nvmp.core.dofs import PITCH, ROLL, SURGE
 from nvmp.formats.net_frames import encode_frame
 from nvmp.formats.platform_file import default_platform
 from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
-from nvmp.sim.session import Session, Simulation
+from nvmp.sim.session import Phase, Session
+from nvmp.sim.simulation import Simulation
 
 P = default_platform()
 
@@ -121,7 +122,7 @@ def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform()
         base.claim(session)
         session.follow_network(base)
         loop.run(0.2)
-        assert session.mode == "parked"  # the base starts settled (POWER_UP -> IDLE)
+        assert session.phase is Phase.PARKED  # the base starts settled (POWER_UP -> IDLE)
         assert peer.exchange(ENGAGE)["state"] in (2, ENGAGED)  # STANDBY while engaging
 
         def keep_alive():
@@ -148,7 +149,7 @@ def test_peer_host_engages_streams_and_parks_the_virtual_base_and_its_platform()
         assert session.pose[ROLL] == pytest.approx(0.15, abs=1e-6)
         # PARK: the platform settles and the base goes back to IDLE.
         loop.until(lambda: peer.exchange(PARK)["state"] == IDLE, 15, "IDLE after PARK")
-        assert session.mode == "parked" and session.pose[3] == pytest.approx(0.0, abs=1e-6)
+        assert session.phase is Phase.PARKED and session.pose[3] == pytest.approx(0.0, abs=1e-6)
     finally:
         peer.close()
         base.close()
@@ -158,7 +159,7 @@ def test_a_stream_that_stops_trips_the_watchdog_and_the_platform_parks(engaged):
     engaged.loop.run(1.0)  # the host went silent for 1 s (watchdog 0.3 s)
     status = engaged.base.status()
     assert status["state"] == "FAULT2" and "WATCHDOG" in status["faults"]
-    engaged.loop.until(lambda: engaged.session.mode == "parked", 15, "the platform to park")
+    engaged.loop.until(lambda: engaged.session.phase is Phase.PARKED, 15, "the platform to park")
     reply = engaged.peer.exchange(NEW_POSITION)  # a host coming back sees the fault
     assert reply["state"] == FAULT2 and reply["faults"] & WATCHDOG
 
@@ -231,7 +232,7 @@ def test_nvmp_host_drives_nvmp_virtual_base_and_stop_parks_both():
         assert legal_all_along(sent)
         output.stop()
         loop.until(lambda: base.status()["state"] == "IDLE", 20, "the base to park")
-        loop.until(lambda: follower.mode == "parked", 10, "the follower to settle")
+        loop.until(lambda: follower.phase is Phase.PARKED, 10, "the follower to settle")
         assert not output.host.armed  # parked: arming again is the operator's call
     finally:
         output.close()
@@ -315,7 +316,7 @@ def test_following_an_idle_base_from_a_tilted_pose_parks_through_neutral_never_i
         base.claim(session)
         session.follow_network(base)
         poses = []
-        loop.until(lambda: session.mode == "parked", 20, "parked", lambda: poses.append(session.last.dofs.copy()))
+        loop.until(lambda: session.phase is Phase.PARKED, 20, "parked", lambda: poses.append(session.last.dofs.copy()))
         assert legal_all_along(poses)  # to neutral through the full pipeline, then pure heave
         rolled = [x for x in poses if abs(x[ROLL]) > 1e-6]
         assert all(x[3] >= P.dof_min[3] - 1e-9 for x in rolled)  # no low heave while still rolled
@@ -333,7 +334,7 @@ def test_a_parked_tab_following_an_engaged_base_rises_without_a_jump():
     try:
         loop.run(2.5)
         session.park()
-        loop.until(lambda: session.mode == "parked", 15, "the tab parked")
+        loop.until(lambda: session.phase is Phase.PARKED, 15, "the tab parked")
         loop.until(lambda: peer.exchange(ENGAGE)["state"] == ENGAGED, 15, "the base engaged on its own model",
                    lambda: peer.exchange(ENGAGE))  # fmt: skip
         base.claim(session)

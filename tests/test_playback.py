@@ -9,7 +9,7 @@ from nvmp import default_platform
 from nvmp.core.dofs import ROLL, SURGE
 from nvmp.sim.playback import Playback
 from nvmp.sim.recorder import FLUSH_S, Recorder
-from nvmp.sim.session import Simulation
+from nvmp.sim.simulation import Simulation
 
 P = default_platform()
 DT = 1 / 60

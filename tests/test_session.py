@@ -5,7 +5,9 @@ import pytest
 
 from nvmp import default_platform
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE
-from nvmp.sim.session import DEFAULT_STEP_M, DEFAULT_STEP_RAD, Session, Simulation
+from nvmp.sim.session import DEFAULT_STEP_M, DEFAULT_STEP_RAD, Phase, Session
+from nvmp.sim.simulation import Simulation
+from nvmp.sim.sources import KeyboardSource, NetworkSource
 
 P = default_platform()
 DT = 1 / 60
@@ -46,7 +48,7 @@ def test_hotkeys_step_each_dof_and_shift_steps_back():
     s.press(SURGE, -1)
     settle(sim, 120)
     assert s.last.dofs[SURGE] == pytest.approx(-2 * DEFAULT_STEP_M)
-    s.step_m = 0.01
+    s.settings.step_m = 0.01
     s.press(HEAVE, +1)
     settle(sim, 60)
     assert s.last.dofs[HEAVE] == pytest.approx(0.2386)
@@ -106,7 +108,7 @@ def test_scaling_off_shows_the_illegal_pose_and_colour_coding_can_be_off():
     r = s.last
     assert r.dofs[SURGE] == pytest.approx(0.25) and not P.is_legal(r.dofs)
     assert r.danger and r.out_of_range[2] and r.lengths[2] > P.leg_max
-    s.color_coding = False
+    s.settings.color_coding = False
     settle(sim, 1)
     assert not s.last.danger
 
@@ -181,17 +183,17 @@ def test_park_goes_via_neutral_then_settles_by_pure_heave_and_rises_on_input():
     s.park()
     poses = np.array([r[0].dofs for r in settle(sim, 400)])
     below_range = poses[:, HEAVE] < P.dof_min[HEAVE]
-    assert below_range.any() and s.mode == "parked"
+    assert below_range.any() and s.phase is Phase.PARKED
     # below the heave software range the pose is pure heave: nothing else moves there
     np.testing.assert_allclose(np.delete(poses[below_range], HEAVE, axis=1), 0.0, atol=1e-12)
     assert P.is_legal(poses).all()
     np.testing.assert_allclose(poses[-1], P.park, atol=1e-12)
     s.press(SURGE, +1)  # a key while parked: rise to neutral first, then the step
-    assert s.mode == "rising"
+    assert s.phase is Phase.RISING
     poses = np.array([r[0].dofs for r in settle(sim, 300)])
     risen = poses[:, HEAVE] < P.neutral[HEAVE] - 1e-9
     np.testing.assert_allclose(poses[risen][:, SURGE], 0.0, atol=1e-12)
-    assert s.mode == "normal" and s.last.dofs[SURGE] == pytest.approx(DEFAULT_STEP_M)
+    assert s.phase is Phase.NORMAL and s.last.dofs[SURGE] == pytest.approx(DEFAULT_STEP_M)
 
 
 def test_choosing_the_current_machine_state_again_keeps_the_target():
@@ -217,7 +219,7 @@ def test_a_ride_beyond_the_software_limits_brakes_into_the_limit_not_against_it(
     t = np.arange(0, 4, DT)
     frames = np.tile(P.neutral, (len(t), 1))
     frames[:, ROLL] = 0.6 * np.sin(2 * np.pi * 0.25 * t)  # beyond the 0.3665 rad roll limit
-    s.scaling = False
+    s.settings.scaling = False
     s.load_ride(Playback(frames, 60.0), play=True)
     poses = []
     for r in settle(sim, 240):
@@ -237,7 +239,7 @@ def test_after_rising_a_playing_ride_is_followed_at_full_speed():
     frames[:, ROLL] = 0.15 * np.sin(3.0 * t)  # 0.45 rad/s at its peak, within the 0.52 limit
     s.load_ride(Playback(frames, 60.0), play=True)  # as `nvmp serve --play` does for a new tab
     settle(sim, 400)  # rises first, then plays
-    assert s.mode == "normal" and s.speed == 1.0
+    assert s.phase is Phase.NORMAL and s.speed == 1.0
     rolls = np.array([r[0].commanded[ROLL] for r in settle(sim, 300)])
     assert np.abs(np.diff(rolls)).max() / DT > 0.44
 
@@ -247,14 +249,14 @@ def test_a_non_finite_target_holds_the_pose_with_a_notice_and_the_platform_recov
     settle(sim, 400)
     s.set_dof(ROLL, 0.1)
     settle(sim, 120)
-    s.target = np.full(6, np.nan)  # a bug in some input source
+    s.source = KeyboardSource(np.full(6, np.nan))  # a bug in some input source
     reports = settle(sim, 5)
     assert np.all(np.isfinite(s.pose)) and s.notices
     assert reports[-1][0].dofs[ROLL] == pytest.approx(0.1, abs=1e-6)
     assert len(s.notices) == 1  # one notice for the spell, not one a frame
     s.set_dof(ROLL, 0.1)
     settle(sim, 5)
-    s.target = np.array([np.inf, 0, 0, 0.2286, 0, 0])  # inf too: not driven to the limit
+    s.source = KeyboardSource(np.array([np.inf, 0, 0, 0.2286, 0, 0]))  # inf too: not driven to the limit
     reports = settle(sim, 5)
     assert len(s.notices) == 2
     assert np.all(np.isfinite(s.pose)) and s.notices
@@ -357,7 +359,7 @@ def test_a_fault_while_rising_never_lifts_heave_in_one_frame(reset):
     sim = Simulation(P)
     s = sim.add()
     settle(sim, 8)
-    assert s.mode == "rising" and s.pose[HEAVE] < P.dof_min[HEAVE]
+    assert s.phase is Phase.RISING and s.pose[HEAVE] < P.dof_min[HEAVE]
 
     class Broken:
         label = "broken"
@@ -368,12 +370,12 @@ def test_a_fault_while_rising_never_lifts_heave_in_one_frame(reset):
     if reset:
         s.velocity = np.full(6, np.nan)
     else:
-        s.network, s._machine_state = Broken(), "network"
+        s.source = NetworkSource(P, Broken(), s.pose)
     heave = [s.pose[HEAVE]]
     for _ in range(400):
         sim.step()
         heave.append(s.pose[HEAVE])
     steps = np.abs(np.diff(heave))
     assert steps.max() <= P.velocity_max[HEAVE] * DT * 1.0001  # never faster than the limit
-    assert s.mode == "normal" and s.pose[HEAVE] == pytest.approx(P.neutral[HEAVE])
+    assert s.phase is Phase.NORMAL and s.pose[HEAVE] == pytest.approx(P.neutral[HEAVE])
     assert sim.faults == 1

@@ -12,7 +12,8 @@ from nvmp.core.dynamics import STANDARD_GRAVITY, leg_forces, rider_head
 from nvmp.core.kinematics import positions
 from nvmp.core.limits import envelope_leg_rates
 from nvmp.formats.platform_file import default_platform
-from nvmp.sim.session import Session, Simulation
+from nvmp.sim.session import Session
+from nvmp.sim.simulation import Simulation
 from nvmp.sim.telemetry import GROUPS, NO_ROW, WIDTH, History, column_names, decimate, frame_telemetry
 from nvmp.web.charts import chart_arrays, chart_specs, render_png
 

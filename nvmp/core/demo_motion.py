@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from nvmp.core.limits import clamp_dofs
+
 if TYPE_CHECKING:
     from nvmp.core.platform import Platform
 
@@ -38,4 +40,4 @@ def demo_pose(platform: Platform, t: np.ndarray | float, phase: float = 0.0) -> 
     pose = centre + 0.75 * half * wave
     # Heave oscillates about neutral rather than the middle of its range.
     pose[..., 3] += platform.neutral[3] - centre[3]
-    return np.clip(pose, platform.dof_min, platform.dof_max)
+    return clamp_dofs(platform, pose)

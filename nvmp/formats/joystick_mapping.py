@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from nvmp.core.dofs import DOF_NAMES, HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp.core.limits import clamp_dofs
 from nvmp.core.platform import Platform
 
 MODES: tuple[str, ...] = ("position", "rate")
@@ -159,7 +160,7 @@ class JoystickCommand:
         self.target = platform.neutral.copy()
 
     def start(self, pose: np.ndarray) -> None:
-        self.target = np.clip(np.asarray(pose, dtype=float), self.platform.dof_min, self.platform.dof_max)
+        self.target = clamp_dofs(self.platform, pose)
 
     def reset_to_neutral(self) -> None:
         self.target = self.platform.neutral.copy()
@@ -169,7 +170,7 @@ class JoystickCommand:
         command = dof_commands(self.mapping, raw_axes)
         if self.mapping.mode == "rate":
             rate = np.where(command >= 0, command * p.velocity_max, -command * p.velocity_min)
-            self.target = np.clip(self.target + rate * dt, p.dof_min, p.dof_max)
+            self.target = clamp_dofs(p, self.target + rate * dt)
         else:
             span = np.where(command >= 0, p.dof_max - p.neutral, p.neutral - p.dof_min)
             # DOFs no axis drives (command 0) sit at neutral: in position mode the stick is the pose.

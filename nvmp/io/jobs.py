@@ -73,7 +73,6 @@ class JobPool:
         self._total = 0
         self._executor: ProcessPoolExecutor | None = None
         self._generation = 0  # which executor a job went to: only a broken one is replaced
-        self.done_jobs = 0
         self.refused = 0
 
     def _start(self) -> ProcessPoolExecutor:
@@ -131,7 +130,6 @@ class JobPool:
             else:
                 self._running.pop(owner, None)
             self._total -= 1
-            self.done_jobs += 1
         try:
             done(result, error)
         except Exception as exc:  # a tab closed meanwhile: nothing to deliver to

@@ -139,10 +139,6 @@ def _rot_z_to(direction: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
-def _rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
-    return trimesh.transformations.rotation_matrix(angle, axis)[:3, :3]
-
-
 def _basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Rotation with columns x, y, x cross y (x, y orthonormal)."""
     x = np.asarray(x, dtype=float)

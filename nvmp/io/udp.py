@@ -127,7 +127,6 @@ class UdpEndpoint:
     ) -> None:
         self.handler = handler
         self.timed = timed
-        self.last_arrival = -float("inf")  # arrival (perf_counter) of the newest datagram handed over
         self.name = name
         self.max_datagram = max_datagram
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -221,7 +220,6 @@ class UdpEndpoint:
     def _one(self, data: bytes, address: tuple[str, int], arrived: float) -> None:
         c = self.counters
         c.packet()
-        self.last_arrival = arrived
         if len(data) > self.max_datagram:
             c.error("oversize", f"datagram over {self.max_datagram} bytes from {address[0]}")
             return

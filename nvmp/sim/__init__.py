@@ -1,6 +1,7 @@
-"""The simulation: per-tab sessions and `Simulation.step` (the 60 Hz tick over all platforms at
-once), ride playback clocks, real-time recording, per-frame telemetry and its history, and the
-Moog state machines (the virtual 6DOF2000E base and the safe host), all driven by the caller's
-clock and with no sockets or GUI. It may import nvmp.core and nvmp.formats, not nvmp.analysis
-(a sibling), nvmp.io, nvmp.web or nvmp.cli.
+"""The simulation: per-tab sessions (`session`: its input source from `sources`, its park phase
+from `park`, its settings), the 60 Hz tick over all platforms at once (`simulation`, running the
+pure batched stages of `pipeline`), ride playback clocks, real-time recording, per-frame
+telemetry and its history, and the Moog state machines (the virtual 6DOF2000E base and the safe
+host), all driven by the caller's clock and with no sockets or GUI. It may import nvmp.core and
+nvmp.formats, not nvmp.analysis (a sibling), nvmp.io, nvmp.web or nvmp.cli.
 """

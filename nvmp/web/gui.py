@@ -26,7 +26,7 @@ from nvmp.io.jobs import BusyError, JobPool
 from nvmp.io.joystick import JoystickService
 from nvmp.sim.playback import Playback
 from nvmp.sim.recorder import Recorder
-from nvmp.sim.session import MACHINE_STATES, SCALING_METHODS, FrameReport, Session
+from nvmp.sim.session import MACHINE_STATES, SCALING_METHODS, FrameReport, Phase, Session
 from nvmp.sim.telemetry import GROUPS
 from nvmp.web.gui_events import user_only
 from nvmp.web.joystick_panel import JoystickPanel
@@ -352,8 +352,8 @@ class TraineePanel:
                                        functools.partial(self._set_dof, i), self._refused, 4)  # fmt: skip
                 self.dof_boxes.append(box)
             self.sliders: list[viser.GuiSliderHandle] = [box.slider for box in self.dof_boxes]
-            self.step_m = gui.add_number("step (m)", session.step_m, min=0.001, max=0.2, step=0.001)
-            self.step_rad = gui.add_number("step (rad)", session.step_rad, min=0.001, max=0.3, step=0.001)
+            self.step_m = gui.add_number("step (m)", session.settings.step_m, min=0.001, max=0.2, step=0.001)
+            self.step_rad = gui.add_number("step (rad)", session.settings.step_rad, min=0.001, max=0.3, step=0.001)
             self.step_m.on_update(lambda e: self._set_step("step_m", self.step_m, 0.001, 0.2))
             self.step_rad.on_update(lambda e: self._set_step("step_rad", self.step_rad, 0.001, 0.3))
 
@@ -386,11 +386,11 @@ class TraineePanel:
         self._unguard = guard_uploads(client, UPLOAD_LIMIT, self._upload_refused)
 
         with gui.add_folder("Scaling and warnings"):
-            self.scaling = gui.add_checkbox("DOF scaling", session.scaling)
-            self.method = gui.add_dropdown("Scaling method", SCALING_METHODS, initial_value=session.method)
-            self.coding = gui.add_checkbox("Colour coding", session.color_coding)
+            self.scaling = gui.add_checkbox("DOF scaling", session.settings.scaling)
+            self.method = gui.add_dropdown("Scaling method", SCALING_METHODS, initial_value=session.settings.method)
+            self.coding = gui.add_checkbox("Colour coding", session.settings.color_coding)
             self.scaling.on_update(lambda e: session.set_scaling(self.scaling.value))
-            self.method.on_update(lambda e: session.set_scaling(session.scaling, self.method.value))
+            self.method.on_update(lambda e: session.set_scaling(session.settings.scaling, self.method.value))
             self.coding.on_update(lambda e: setattr(session, "color_coding", bool(self.coding.value)))
 
         with gui.add_folder("Display"):
@@ -590,7 +590,7 @@ class TraineePanel:
 
     def show_help(self) -> None:
         with self.client.gui.add_modal("NVMP help") as modal:
-            self.client.gui.add_markdown(help_markdown(self.session.step_m, self.session.step_rad))
+            self.client.gui.add_markdown(help_markdown(self.session.settings.step_m, self.session.settings.step_rad))
             self.client.gui.add_button("Close").on_click(lambda e: modal.close())
 
     def close(self) -> None:
@@ -681,17 +681,17 @@ def pistons_html(session: Session, report: FrameReport) -> str:
 
 
 def status_html(session: Session, report: FrameReport) -> str:
-    scaling = f"on ({session.method})" if session.scaling else "off"
+    scaling = f"on ({session.settings.method})" if session.settings.scaling else "off"
     frame = (
         f"scaled: {report.cycles} cycles, dml {report.dml:.2f}, kept {report.factor * 100:.0f} %"
-        if report.violated and session.scaling and session.method == "heuristic"
+        if report.violated and session.settings.scaling and session.settings.method == "heuristic"
         else f"scaled: kept {report.factor * 100:.1f} %"
-        if report.violated and session.scaling
+        if report.violated and session.settings.scaling
         else "out of range (not scaled)"
         if report.violated
         else "legal"
     )
-    warning = ("DANGER" if report.danger else "clear") if session.color_coding else "off"
+    warning = ("DANGER" if report.danger else "clear") if session.settings.color_coding else "off"
     dofs = " ".join(f"{v:+.3f}" for v in report.dofs)
     rows = [
         ("ride file", session.playback.title if session.playback is not None else "none"),
@@ -734,9 +734,9 @@ def ride_state_text(session: Session) -> str:
     if session.machine_state != "ride file":
         return f"loaded, not driving (machine state {session.machine_state}); Play drives it"
     state = "playing" if p.playing else ("finished" if p.finished else "paused")
-    if p.playing and session.mode == "rising":
+    if p.playing and session.phase is Phase.RISING:
         return f"{state} from neutral: the platform is rising to it, {speed}"
-    if p.playing and session.mode in Session.PARK_MODES + ("to_park",):
+    if p.playing and session.phase is not Phase.NORMAL:
         return f"{state}, held: the platform parks; Proceed to neutral or Play goes on"
     return f"{state}, {speed}"
 
@@ -747,10 +747,10 @@ def machine_state_text(session: Session) -> str:
         return f"network: {source.label}" if source is not None else "network: no source selected"
     if session.machine_state != "joystick":
         return session.machine_state
-    if session.joystick_device is not None:
-        mode = session.joystick.mapping.mode if session.joystick is not None else ""
-        return f"joystick: {session.joystick_device.name} ({mode})"
-    if session.joystick_lost is not None:
+    if session.stick.device is not None:
+        mode = session.stick.command.mapping.mode if session.stick.command is not None else ""
+        return f"joystick: {session.stick.device.name} ({mode})"
+    if session.stick.lost is not None:
         return "joystick: unplugged, holding then to neutral"
     return "joystick: no device selected"
 

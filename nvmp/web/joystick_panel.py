@@ -92,8 +92,8 @@ class JoystickPanel:
         return _note("Select a device to drive this platform with it.")
 
     def _mapping(self) -> Mapping | None:
-        command = self.session.joystick
-        return command.mapping if command is not None and self.session.joystick_device is not None else None
+        command = self.session.stick.command
+        return command.mapping if command is not None and self.session.stick.device is not None else None
 
     # ---- devices ------------------------------------------------------------------------------
     def devices_changed(self, devices: list[DeviceInfo]) -> None:
@@ -102,7 +102,7 @@ class JoystickPanel:
         options = (NO_DEVICE, *(device_label(d) for d in devices))
         self._syncing = True
         try:
-            current = self.session.joystick_device
+            current = self.session.stick.device
             self.device.options = options
             self.device.value = device_label(current) if current is not None and current in devices else NO_DEVICE
         finally:
@@ -124,7 +124,7 @@ class JoystickPanel:
         except LookupError as exc:
             self._notify("Joystick", str(exc), True)
             self._syncing = True
-            current = self.session.joystick_device
+            current = self.session.stick.device
             self.device.value = device_label(current) if current is not None else NO_DEVICE
             self._syncing = False
             return
@@ -196,7 +196,7 @@ class JoystickPanel:
         self._change(build)
 
     def _save(self) -> None:
-        mapping, device = self._mapping(), self.session.joystick_device
+        mapping, device = self._mapping(), self.session.stick.device
         if mapping is None or device is None or self.service is None:
             self._notify("Joystick", "select a device first", True)
             return
@@ -228,7 +228,7 @@ class JoystickPanel:
         if mapping is None or (mapping is self._shown_mapping and not force):
             return
         self._shown_mapping = mapping
-        device = self.session.joystick_device
+        device = self.session.stick.device
         self._syncing = True
         try:
             self.mode.value = mapping.mode
@@ -253,14 +253,14 @@ class JoystickPanel:
     def refresh(self) -> None:
         self._show_mapping()
         session, service = self.session, self.service
-        device = session.joystick_device
+        device = session.stick.device
         if service is None or device is None:
             text = self._availability()
-            if session.joystick_lost is not None:
+            if session.stick.lost is not None:
                 text += _note("The selected joystick was unplugged; select it again when it is back.")
         else:
             state = service.state(device.instance_id)
-            text = live_view_html(device, state, session.joystick.mapping if session.joystick else None)
+            text = live_view_html(device, state, session.stick.command.mapping if session.stick.command else None)
         if text != self._live_text:
             self._live_text = text
             self.live.content = text

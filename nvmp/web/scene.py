@@ -48,10 +48,6 @@ def _solid_png(rgb: tuple[int, int, int]) -> bytes:
     return solid_png(rgb)
 
 
-def hex_to_rgb(color: str) -> tuple[int, int, int]:
-    return tuple(int(color[i : i + 2], 16) for i in (1, 3, 5))  # type: ignore[return-value]
-
-
 class PlatformScene:
     """The scene of one client; `update` sends one frame's pose, colours and background."""
 

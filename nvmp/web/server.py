@@ -38,7 +38,8 @@ from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, Netw
 from nvmp.io.ports import lan_addresses
 from nvmp.sim.moog_base import ENGAGE_DELAY, WATCHDOG_S
 from nvmp.sim.playback import Playback
-from nvmp.sim.session import Session, Simulation
+from nvmp.sim.session import Session
+from nvmp.sim.simulation import Simulation
 from nvmp.web.gui import CAMERA_HOME, TraineePanel
 from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.scene import PlatformScene
@@ -231,8 +232,8 @@ class App:
             else:
                 session.playback = playback
         if self.demo:
-            session.machine_state = "demo"
             session.demo_phase = 37.0 * session.id  # every trainee's demo differs
+            session.set_machine_state("demo")
         scene = PlatformScene(client, self.platform, self.parts)
         panel = TraineePanel(
             client, session, scene, lambda: self._summary, self.recordings, self.joystick,
@@ -353,7 +354,7 @@ class App:
                     t.frame_wxyz[i],
                     t.leg_positions[i],
                     t.leg_wxyzs[i],
-                    report.out_of_range if session.color_coding else None,
+                    report.out_of_range if session.settings.color_coding else None,
                     report.danger,
                     report.moved,
                 )
