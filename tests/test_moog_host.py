@@ -1,17 +1,18 @@
 """NVMP as host of a 6DOF2000E: the sequence, the fault reactions and, above all, the safety gate."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
-from hypothesis import event, given, settings
+from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from nvmp import default_platform
 from nvmp.core.dofs import ROLL
 from nvmp.formats import moog_interface as mi
-from nvmp.sim.moog_host import GATE_MARGIN, MoogHost, SafetyGate
+from nvmp.sim.moog_host import GATE_MARGIN, MAX_GAP_PERIODS, MIN_GAP_PERIODS, MoogHost, SafetyGate
 
 P = default_platform()
 DT = 1 / 60
@@ -160,15 +161,57 @@ def test_a_late_command_moves_as_far_as_the_real_time_allows_and_an_early_one_is
     assert host.counters["too soon"] == 1
 
 
-def test_the_stopping_path_is_followed_to_rest_on_a_platform_with_slow_brakes():
-    import dataclasses
+SLOW = dataclasses.replace(P, acceleration_min=P.acceleration_min / 100, acceleration_max=P.acceleration_max / 100)
 
-    slow = dataclasses.replace(P, acceleration_min=P.acceleration_min / 100, acceleration_max=P.acceleration_max / 100)
-    gate = SafetyGate(slow, DT)
-    path = gate._stopping_path(slow.neutral, slow.velocity_max.copy())
-    assert len(path) > 64  # more than the old fixed bound
-    v_end = (path[-1] - path[-2]) / DT
-    assert np.allclose(v_end, 0)
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.sampled_from(["default", "slow brakes"]),
+    arrays(np.float64, 6, elements=st.floats(-1.0, 1.0)),
+    st.lists(st.floats(MIN_GAP_PERIODS * DT, MAX_GAP_PERIODS * DT), min_size=1, max_size=20),
+)
+def test_braking_stays_on_the_line_it_checked_and_comes_to_rest_whatever_the_gaps(which, fraction, gaps):
+    """The induction the gate rests on (moog_host.RHO): from a velocity whose stopping line it
+    checked, braking, whatever the gaps (repeated until rest), stays inside the checked stretch
+    of that line and comes to rest, its velocity falling and its velocity change per command
+    within the acceleration limits over the base's window; also with slow brakes (many commands)."""
+    platform = P if which == "default" else SLOW
+    gate = SafetyGate(platform, DT)
+    # With slow brakes a tenth of the velocity limits: ~100 to 1000 commands to rest, over
+    # centimetres (at full speed it would be metres, where float32 rounding is what is seen).
+    p0, v0 = gate.pose.copy(), fraction * platform.velocity_max * (1.0 if platform is P else 0.1)
+    gate.velocity = v0.copy()
+    brake = np.minimum(-platform.acceleration_min, platform.acceleration_max)
+    checked = gate._stopping_path(p0, v0)
+    reach = 0.0 if not len(checked) else float(np.max(np.abs(checked[-1] - p0)))
+
+    def along(pose):  # how far from p0 (the largest DOF), once checked to be on the line
+        d = pose - p0
+        off = d - (d @ v0) / max(v0 @ v0, 1e-300) * v0
+        # The float32 rounding of each pose turns the line a little (2.6e-6 m seen after many
+        # commands with slow brakes): well inside the margin the stretch was checked with.
+        assert np.max(np.abs(off)) < GATE_MARGIN / 2, off
+        return float(np.max(np.abs(d)))
+
+    # Brake on every command; legality is not the point here (_safe checks the stretch; this
+    # checks that braking stays inside it), so a stretch that leaves the legs is fine.
+    gate._safe = lambda pose, velocity: False
+    gate.legal = lambda poses, margin=GATE_MARGIN: np.ones(np.shape(poses)[:-1], dtype=bool)
+    previous, gap = v0, DT
+    for k in range(2000):  # slow brakes: ~140 commands at worst
+        elapsed = gaps[k % len(gaps)]
+        gate.step(elapsed=elapsed)
+        window = min(elapsed, 0.5 * (gap + elapsed))
+        v = gate.velocity
+        assert np.all(np.abs(v) <= np.abs(previous) + 1e-5) and np.all(v * previous >= 0)
+        assert np.all(np.abs(v - previous) <= brake * window + 1e-5), (v - previous) / (brake * window)
+        assert along(gate.pose) <= reach + GATE_MARGIN / 2
+        ahead = gate._stopping_path(gate.pose, v)
+        assert not len(ahead) or along(ahead[-1]) <= reach + GATE_MARGIN / 2  # its own stretch: inside
+        previous, gap = v, elapsed
+        if not v.any():
+            break
+    assert not gate.velocity.any(), "not at rest"
 
 
 def test_e16_sends_heave_zero_at_neutral():
@@ -451,6 +494,17 @@ def jittery_stream(segments, gaps):
     ),
     st.integers(0, 2**31),
 )
+# Found by search on the gate that braked along a per-period path, at 1.0098x the acceleration
+# limit (a late command took the path's point at the real gap: harder braking than the window
+# allows), 1.65x, 1.52x and 1.047x (the command after: the gate had kept the path's rate as its
+# velocity, not the one the base saw over the gap).
+@example(segments=[(POOL[288], 10, 0.0), (POOL[288], 21, 0.0), (POOL[0], 7, 0.00390625)], seed=0)
+@example(
+    segments=[(POOL[16], 16, 1e-10), (POOL[102], 8, 0.004068495872332921), (POOL[102], 15, 0.004781729561994414)],
+    seed=7114,
+)
+@example(segments=[(POOL[133], 18, 0.007351991894411599), (POOL[209], 17, 0.0), (POOL[0], 5, 0.015625)], seed=1)
+@example(segments=[(P.neutral, 5, 0.0), (POOL[148], 38, 0.015625), (POOL[281], 7, 0.009765625)], seed=0)
 def test_on_a_jittery_clock_the_velocity_and_acceleration_hold_per_real_second(segments, seed):
     """Commands late by up to 20 ms (Python threads under load): the velocity and acceleration
     the base sees, by the real send times, stay within the limits, and every pose sent is legal."""

@@ -30,10 +30,17 @@ the interface's command range and every leg within its limits, with a small marg
 last accepted target holds and the reason is counted. The pose sent each frame is one
 nvmp.core.motion.limit_step toward the target (velocity and acceleration limits relative to the
 previous command: never a jump), rounded to float32 as the base will read it, and accepted only if
-it is legal AND the platform could still stop from it, braking at the acceleration limits, through
-legal poses. Otherwise the gate brakes along the stopping path checked on the previous frame,
-which by induction is legal; so a target whose path leaves the legs stops at the boundary instead
-of crossing it. No two commands go out within one period.
+it is legal AND the platform could still stop from it through legal poses. Otherwise the gate
+brakes: along a straight line, every DOF slowed in proportion (so the direction holds), as hard as
+the acceleration limits allow. "Could still stop" is checked on that line: from (pose, velocity)
+the poses pose + velocity * s for s up to about T / (2 RHO), T the time the slowest DOF needs to
+stop at its limit, must be legal. Whatever the later gaps are (one period to MAX_GAP), braking along
+the line stops within that stretch, and every braking command's own stretch lies inside the one
+checked before it (the proof is at RHO), so a target whose path leaves the legs stops at the
+boundary instead of crossing it, and no gap pattern can push the brake out of the legal stretch.
+The price: the stretch is longer than a per-period braking path (about 1.5x the slowest DOF's
+stopping distance at full speed, less when slower; the other DOFs go straight on with it), so
+near the legs the gate may brake earlier. No two commands go out within one period.
 
 Real send times: each step is reckoned over the real gap since the previous command (the caller's
 `elapsed`, from when that command really left), so the base's view holds whatever the jitter: the
@@ -41,13 +48,13 @@ velocity it sees (pose change / real gap) stays within the velocity limits, and 
 it sees (velocity change between consecutive commands / the time between the middles of their
 two gaps, and also / the later gap) within the acceleration limits. The velocity change per step
 is therefore limited by the acceleration limits times min(gap, mean of this gap and the one
-before): after a short gap a long one may not change the velocity by its own length's worth.
-A gap longer than MAX_GAP (four periods: the host's thread stalled) is not caught up: the step
-moves as over MAX_GAP, so the base sees a slow-down over that gap. Braking near a boundary uses
-the real gap too when that stays legal, and otherwise follows the verified per-period path (then
-a late command brakes harder in real time: legality first). The caller's `now` should be when the
-command will leave (nvmp.io.network.MoogOutput adds its measured step-to-send delay); the error of
-that guess is the remaining error of the guarantee in real time.
+before): after a short gap a long one may not change the velocity by its own length's worth. The
+velocity the gate keeps is always the one the base saw: the sent (float32) pose change over the
+real gap, never a rate of its own. A gap longer than MAX_GAP (four periods: the host's thread
+stalled) is not caught up: the step moves as over MAX_GAP, so the base sees a slow-down over that
+gap. The caller's `now` should be when the command will leave (nvmp.io.network.MoogOutput adds
+its measured step-to-send delay); the error of that guess is the remaining error of the guarantee
+in real time.
 """
 
 from __future__ import annotations
@@ -70,6 +77,16 @@ ENGAGE_TIMEOUT = 20.0  # s [S: MCIS]
 RAMP_TIMEOUT = 20.0  # s [S: MCIS ramps 20 s]
 CAUGHT_UP = 1e-4  # rad, m: the ramp has reached the target
 MAX_GAP_PERIODS = 4  # a longer gap between two commands (a stall) is not caught up
+MIN_GAP_PERIODS = 0.999  # the host sends no two commands closer (clock rounding below a period)
+# Braking along the line at speed lam * v0 (lam = 1 now; A = 1 / T, T the time the slowest DOF
+# needs to stop at its limit), a command after a gap g sets lam' = max(lam - A w, 0) and moves
+# lam' g (in units of v0). Its window w = min(g, (g_prev + g) / 2) is at least W_MIN (MIN_GAP
+# periods) and RHO * g (a long gap after a short one) for gaps of MIN_GAP..MAX_GAP periods. The stretch checked,
+# D(lam) = max(lam^2 - (A W_MIN)^2, 0) / (2 RHO A) (from a speed the next command stops at once:
+# nothing), holds that command's move and the stretch it checks in turn, whatever the gaps:
+# lam' g + D(lam') <= D(lam' + A w), the difference being >= 0 at lam' = 0 and growing with lam'
+# (slope >= w / RHO - g >= 0). A stall moves as over MAX_GAP and leaves a slower lam: inside too.
+RHO = 0.5 * (1 + MIN_GAP_PERIODS / MAX_GAP_PERIODS)
 _HALTED = mi.FAULT_STATES | {mi.DISABLED, mi.INHIBITED}
 
 
@@ -99,10 +116,6 @@ class SafetyGate:
         self.revision = revision
         self._neutral_heave = float(platform.neutral[HEAVE])
         self._brake = np.minimum(-platform.acceleration_min, platform.acceleration_max)
-        # Frames to brake from the fastest allowed velocity to rest, plus slack: the stopping path
-        # is always followed to the end (a platform file with slow brakes takes many frames).
-        v_max = np.maximum(platform.velocity_max, -platform.velocity_min)
-        self._brake_frames = int(np.ceil(np.max(v_max / self._brake) / self.dt)) + 2
         self._range = mi.command_range(revision, self._neutral_heave)
         self.reset(platform.neutral)
 
@@ -154,32 +167,34 @@ class SafetyGate:
         self.target = pose.copy()
         return None
 
-    def _brake_step(
-        self, pose: np.ndarray, velocity: np.ndarray, dt: float | None = None, window: float | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """One frame (of `dt`, default a period) of braking every DOF toward rest at the (weaker)
-        acceleration limit over `window` (default dt) of velocity change."""
-        dt = self.dt if dt is None else dt
-        step = self._brake * (dt if window is None else window)
-        velocity = velocity - np.clip(velocity, -step, step)
-        return pose + velocity * dt, velocity
+    def _time_to_stop(self, velocity: np.ndarray) -> float:
+        """T: the time the slowest DOF needs to stop from `velocity` at its (weaker) acceleration limit."""
+        return float(np.max(np.abs(velocity) / self._brake))
 
     def _stopping_path(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Poses (k, 6) of braking from (pose, velocity) to rest (all of them: at most
-        `_brake_frames`, which suffices from any allowed velocity)."""
-        out = []
-        for _ in range(self._brake_frames):
-            if not velocity.any():
-                break
-            pose, velocity = self._brake_step(pose, velocity)
-            out.append(pose)
-        return np.array(out).reshape(-1, 6)
+        """Poses (k, 6) on the line braking from (pose, velocity) may cover before rest whatever
+        the gaps: pose + velocity * s for s up to D = (T^2 - W_MIN^2) / (2 RHO T) (see RHO), at
+        most a period's travel apart (as far apart as the commands themselves: the margin
+        covers between)."""
+        t_stop, w_min = self._time_to_stop(velocity), MIN_GAP_PERIODS * self.dt
+        reach = max(t_stop**2 - w_min**2, 0.0) / (2 * RHO * t_stop) if t_stop > 0 else 0.0
+        s = np.linspace(0.0, reach, int(np.ceil(reach / self.dt)) + 1)[1:]
+        return pose + s[:, None] * velocity
 
-    def _take(self, pose: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`pose` as the base will read it: float32 Moog values and the NVMP pose and velocity from them."""
+    def _brake_step(self, dt: float, window: float) -> np.ndarray:
+        """The pose one command of braking along the line reaches over `dt`: the velocity scaled
+        down by as much as `window` of the acceleration limits allows (the DOF that needs the
+        longest to stop sets the scale; every other DOF brakes below its limit)."""
+        t_stop = self._time_to_stop(self.velocity)
+        scale = max(1.0 - window / t_stop, 0.0) if t_stop > 0 else 0.0
+        return self.pose + scale * self.velocity * dt
+
+    def _take(self, pose: np.ndarray, elapsed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`pose` as the base will read it: float32 Moog values, the NVMP pose from them, and the
+        velocity the base sees: that pose's change over the real gap."""
         moog = mi.to_float32(mi.to_moog(pose, self.revision, self._neutral_heave))
         nvmp = mi.from_moog(moog, self.revision, self._neutral_heave)
-        return moog, nvmp, (nvmp - self.pose) / dt
+        return moog, nvmp, (nvmp - self.pose) / elapsed
 
     def step(self, speed: float = 1.0, elapsed: float | None = None) -> tuple[np.ndarray, str]:
         """Advance one command; returns (the Moog DOFs to send, float32 values; 'moved'|'braked'|'stopped').
@@ -201,43 +216,17 @@ class SafetyGate:
         verdict = "moved"
         if not self._safe(pose, velocity):
             verdict = "braked"
-            # Brake over the real gap, if that pose and its own stopping path are legal (the
-            # same motion in the base's time); otherwise one step along the path the previous
-            # command verified, with its per-period velocity, which by induction stays legal
-            # (a late command then brakes harder in real time: the rare price of legality).
-            moog, pose, velocity = self._take(self._brake_step(self.pose, self.velocity, dt, window)[0], elapsed)
-            if (dt == self.dt and window == dt) or not self._safe(pose, velocity):
-                moog, pose, velocity = self._along_verified_path(dt, elapsed)
+            # This pose lies on the stretch the previous command checked (see RHO), so it is
+            # not checked again with the margin: between the checked poses it may eat into it.
+            moog, pose, velocity = self._take(self._brake_step(dt, window), elapsed)
             if not self.legal(pose, margin=0.0):  # only if float32 rounding defeated the margin
                 moog, pose, velocity = self.moog, self.pose, np.zeros(6)
                 verdict = "stopped"
         self.moog, self.pose, self.velocity, self.gap = moog, pose, velocity, dt
         return moog.copy(), verdict
 
-    def _along_verified_path(self, dt: float, elapsed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Brake along the stopping path the previous command verified, as far as it goes in `dt`.
-
-        The path's poses are one period apart; a late command (dt > one period) takes the point
-        that far along it (between two verified poses), so the base sees the braking go on at
-        its rate instead of a period's step spread over the longer gap (a harder braking in real
-        time: 1.35x the acceleration limit was seen). That point is sent only if it and its own
-        stopping path are legal; otherwise the path's next verified pose, as before."""
-        path = self._stopping_path(self.pose, self.velocity)  # path[j] is j + 1 periods ahead
-        if dt > self.dt and len(path) >= 2:
-            at = dt / self.dt - 1.0
-            j = int(at)
-            if j + 1 < len(path):
-                point = path[j] + (at - j) * (path[j + 1] - path[j])
-                ahead = (path[j + 1] - path[j]) / self.dt  # the rate the path goes on at
-            else:
-                point, ahead = path[-1], np.zeros(6)  # at rest by then
-            moog, pose, _ = self._take(point, elapsed)
-            if self._safe(pose, ahead):
-                return moog, pose, ahead
-        return self._take(path[0] if len(path) else self.pose, self.dt)
-
     def _safe(self, pose: np.ndarray, velocity: np.ndarray) -> bool:
-        """Legal, and so is every pose of braking to rest from it."""
+        """Legal, and so is every pose braking from it may pass (`_stopping_path`)."""
         return bool(np.all(self.legal(np.vstack([pose[None], self._stopping_path(pose, velocity)]))))
 
 
@@ -357,7 +346,7 @@ class MoogHost:
         if self.phase == "disarmed":  # parked or reset just now
             return None
         self._take_desired(now, desired, desired_time)
-        if self.phase in ("ramp", "streaming") and now - self._t_command < 0.999 * self.gate.dt:
+        if self.phase in ("ramp", "streaming") and now - self._t_command < MIN_GAP_PERIODS * self.gate.dt:
             self.counters["too soon"] += 1
             return None  # called faster than the rate: never two commands within a period
         word, moog = self._command(now)
