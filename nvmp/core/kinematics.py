@@ -14,7 +14,9 @@ Every function works on any leading batch shape: DOFs of shape (..., 6) give leg
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,7 +27,38 @@ from nvmp.core.rotations import rotation_matrices
 if TYPE_CHECKING:
     from nvmp.core.model import PlatformModel
 
-# Batches are processed in chunks this long: big enough that numpy's per-call overhead is
+_kernel: ModuleType | None = None
+_kernel_tried = False
+
+
+def load_kernel() -> ModuleType | None:
+    """The compiled IK kernel (nvmp.core.ik_kernel), imported on first use; None without numba.
+
+    Importing numba and loading the kernel from numba's cache costs ~0.3 s and ~110 MB of
+    resident LLVM (the first time on a machine, compiling it, ~1.3 s): paid on the first IK call
+    of a process, so code that never computes leg lengths does not pay it. Loading a platform
+    file checks its poses, so `nvmp serve` pays it at start-up, never in a 60 Hz tick; a
+    long-running process without a platform file calls this at start. None (the numpy path)
+    when numba cannot be imported or NUMBA_DISABLE_JIT is set (the kernel would run as Python).
+    """
+    global _kernel, _kernel_tried
+    if not _kernel_tried:
+        _kernel_tried = True
+        try:
+            import numba
+
+            if not numba.config.DISABLE_JIT:
+                from nvmp.core import ik_kernel
+
+                _kernel = ik_kernel
+        except ImportError:
+            pass
+        except Exception as exc:  # e.g. no writable cache dir, an LLVM failure: slower, not broken
+            warnings.warn(f"nvmp: compiled IK unavailable, using numpy ({exc!r})", RuntimeWarning, stacklevel=2)
+    return _kernel
+
+
+# numpy path: batches are processed in chunks this long: big enough that numpy's per-call overhead is
 # negligible, small enough that the (chunk, 18) working arrays stay in the CPU cache.
 _CHUNK = 16384
 
@@ -90,10 +123,21 @@ def _pose_features(dofs: np.ndarray) -> np.ndarray:
 def one_pose_lengths(platform: PlatformModel, pose: list[float]) -> list[float]:
     """Leg lengths of one pose given as six Python floats, as a list of six floats.
 
-    A batch of one would pay the per-call overhead of ~30 numpy operations; plain floats for the
-    features and a single small matrix product are ~5x faster. The interactive 60 Hz path and
-    single-pose API calls use this.
+    The interactive 60 Hz path and single-pose API calls use this. With the compiled kernel it is
+    the kernel on a batch of one (~2 us), so a pose gets the same lengths, to the bit, alone or in
+    any batch; without numba, plain floats and one small matrix product (~4 us: a numpy batch of
+    one pays the per-call overhead of ~30 numpy operations).
     """
+    kernel = load_kernel()
+    if kernel is not None:
+        out = np.empty((6, 1))
+        kernel.leg_lengths_soa(np.array(pose, dtype=np.float64).reshape(1, 6), *_geometry(platform), out)
+        return out.ravel().tolist()
+    return _one_pose_lengths_numpy(platform, pose)
+
+
+def _one_pose_lengths_numpy(platform: PlatformModel, pose: list[float]) -> list[float]:
+    """one_pose_lengths without numba: plain floats for the features, one small matrix product."""
     roll, pitch, yaw, heave, surge, sway = pose
     cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
@@ -106,11 +150,38 @@ def one_pose_lengths(platform: PlatformModel, pose: list[float]) -> list[float]:
     return [math.sqrt(v[i] * v[i] + v[i + 1] * v[i + 1] + v[i + 2] * v[i + 2]) for i in range(0, 18, 3)]
 
 
+def _geometry(platform: PlatformModel) -> tuple[np.ndarray, np.ndarray, float]:
+    """The kernel's geometry arguments: base joints, platform joints, home height (the model's
+    arrays are C-contiguous float64: PlatformModel.__post_init__ copies them so)."""
+    return platform.base_joints, platform.platform_joints, platform.home_height
+
+
 def leg_lengths(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
-    """The six leg lengths (m) for poses of shape (..., 6) -> (..., 6); the fast path."""
+    """The six leg lengths (m) for poses of shape (..., 6) -> (..., 6); the fast path.
+
+    The compiled kernel (nvmp.core.ik_kernel) for any batch, one pose included; the numpy
+    formulation `leg_lengths_numpy` when numba cannot be imported. Both return the transpose of a
+    (6, n) leg-by-leg array, reshaped: a view, not a strided copy.
+    """
+    kernel = load_kernel()
+    if kernel is None:
+        return leg_lengths_numpy(platform, dofs)
+    dofs = as_dofs(dofs)
+    flat = np.ascontiguousarray(dofs.reshape(-1, 6))
+    out = np.empty((6, flat.shape[0]))
+    kernel.leg_lengths_soa(flat, *_geometry(platform), out)
+    return out.T.reshape(dofs.shape)
+
+
+def leg_lengths_numpy(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
+    """leg_lengths in numpy alone: 13 pose features and one BLAS matrix product per chunk.
+
+    The fallback when numba is missing (or NUMBA_DISABLE_JIT is set) and the reference the
+    kernel's tests compare against; within ~1e-15 m of the kernel.
+    """
     dofs = as_dofs(dofs)
     if dofs.size == 6:
-        return np.array(one_pose_lengths(platform, dofs.reshape(6).tolist())).reshape(dofs.shape)
+        return np.array(_one_pose_lengths_numpy(platform, dofs.reshape(6).tolist())).reshape(dofs.shape)
     m = platform._leg_map
     flat = dofs.reshape(-1, 6)
     # Filled leg by leg (contiguous rows) and returned transposed: a view, not a strided copy.
