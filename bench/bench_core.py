@@ -1,19 +1,28 @@
 """Benchmark of the NVMP numerical core, each figure next to a reference measured in the same run.
 
-    python bench/bench_core.py            # full run (~15 s on a 2-core machine)
+    python bench/bench_core.py            # full run (~20 s on a 2-core machine)
     python bench/bench_core.py --quick    # 10x smaller sizes, a quick smoke run
     python bench/bench_core.py --json     # the results as JSON on stdout (progress goes to stderr)
 
 What is measured (DOF order roll, pitch, yaw, heave, surge, sway; heave up from settled):
 
-- batch IK throughput on 10^6 random poses near neutral: `Platform.leg_lengths` against a naive
-  per-pose numpy loop (extrapolated from a small sample) and a straightforward vectorised
-  np.einsum version over the whole batch;
-- single-pose IK latency, single-pose IK + heuristic scaling latency (a legal and an illegal pose);
+- batch IK throughput on 10^6 random poses near neutral: `Platform.leg_lengths` (the compiled
+  kernel, nvmp.core.ik_kernel) against scalar C (bench/ik_reference.c, compiled in this run with
+  `cc -O2`, and with `-O3 -march=native`, loaded with ctypes, its results checked against nvmp's
+  to 1e-12 m first; skipped with a note when there is no C compiler), the numpy formulation
+  (`leg_lengths_numpy`, the fallback and the code before the kernel), a naive per-pose numpy
+  loop (extrapolated from a small sample) and a straightforward vectorised np.einsum version;
+- what the kernel costs a process at start (import numba, load or compile it, first call), in
+  child processes with an empty numba cache (cold) and then the same cache (warm);
+- IK latency for 1, 30 and 100 poses (the 60 Hz tick's sizes) against the numpy formulation;
+- single-pose IK + heuristic scaling latency (a legal and an illegal pose);
 - forward kinematics warm-started 0.001 off, against the same Newton iteration written naively
   (finite-difference Jacobian, np.linalg.solve);
 - DOF scaling of a synthetic 45-minute ride (162,000 frames at 60 Hz) with both methods, against
   calling scale() frame by frame in a Python loop.
+
+The C compiler is $CC or cc. The bench runs on trees from before the kernel too, for a before /
+after comparison against the same C: `cd <old tree> && PYTHONPATH=. python <this>/bench_core.py`.
 
 BLAS is limited to one thread (set before numpy is imported), so every figure is one core's.
 Throughputs are the best of several repeats; latencies are the median of many calls after a
@@ -30,13 +39,18 @@ os.environ["OMP_NUM_THREADS"] = "1"
 os.environ["MKL_NUM_THREADS"] = "1"
 
 import argparse
+import ctypes
 import gc
 import json
 import math
 import platform as pyplatform
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +59,11 @@ from nvmp import Platform, default_platform
 from nvmp.core import kinematics
 from nvmp.core.limits import LEG_TOLERANCE
 from nvmp.core.scaling import CYCLE_BUDGET, MLIMIT, scale
+
+# Trees before the compiled kernel (run with PYTHONPATH=<old tree>, from that tree's folder, to
+# measure "before" against the same C reference): their leg_lengths is the numpy formulation.
+numpy_leg_lengths = getattr(kinematics, "leg_lengths_numpy", kinematics.leg_lengths)
+load_kernel = getattr(kinematics, "load_kernel", lambda: None)
 
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 RATE_HZ = 60
@@ -270,6 +289,68 @@ def fmt(x: float | None) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
+C_SOURCE = Path(__file__).with_name("ik_reference.c")
+C_BUILDS = (("-O2", ["-O2"]), ("-O3 -march=native", ["-O3", "-march=native"]))
+
+
+def build_c_reference(workdir: str) -> tuple[dict, str]:
+    """Compile bench/ik_reference.c with each of C_BUILDS into a shared library: ({flags: path}, note).
+
+    The compiler is $CC or cc. An empty dict and the reason when there is none or it fails."""
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        return {}, f"no C compiler ({cc!r} not found): the C reference is skipped"
+    libs = {}
+    for name, flags in C_BUILDS:
+        out = os.path.join(workdir, f"ik_reference{flags[0]}{len(libs)}.so")
+        cmd = [cc, *flags, "-shared", "-fPIC", "-o", out, str(C_SOURCE), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            if not libs:
+                return {}, f"{' '.join(cmd)} failed: {proc.stderr.strip()[:300]}"
+            continue
+        libs[name] = out
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.split("\n", 1)[0]
+    return libs, version
+
+
+def c_leg_lengths(path: str, p: Platform):
+    """ik_leg_lengths from the shared library at `path`, as fn(dofs (n, 6) C-contiguous, out (n, 6))."""
+    lib = ctypes.CDLL(path)
+    fn = lib.ik_leg_lengths
+    ptr = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [ptr, ctypes.c_long, ptr, ptr, ctypes.c_double, ptr]
+    fn.restype = None
+    base = np.ascontiguousarray(p.base_joints, dtype=np.float64)
+    plat = np.ascontiguousarray(p.platform_joints, dtype=np.float64)
+    base_p, plat_p, home = base.ctypes.data_as(ptr), plat.ctypes.data_as(ptr), float(p.home_height)
+
+    def run(dofs: np.ndarray, out: np.ndarray) -> None:
+        assert dofs.flags.c_contiguous and out.flags.c_contiguous and dofs.shape == out.shape
+        fn(dofs.ctypes.data_as(ptr), dofs.shape[0], base_p, plat_p, home, out.ctypes.data_as(ptr))
+
+    run.keep = (lib, base, plat)  # the arrays the pointers point into live as long as fn
+    return run
+
+
+def best_interleaved(fns: dict, repeats: int) -> dict:
+    """Best wall time of each fn over `repeats` rounds, one call of each per round (after a
+    warm-up call): load on the shared machine shifts every contender alike, keeping ratios fair."""
+    for fn in fns.values():
+        fn()
+    best = dict.fromkeys(fns, math.inf)
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+    finally:
+        gc.enable()
+    return best
+
+
 def bench_batch_ik(p: Platform, n: int, sample: int, rows: list[Row], info: dict) -> None:
     log(f"batch IK on {n:,} poses ...")
     rng = np.random.default_rng(SEED)
@@ -281,15 +362,56 @@ def bench_batch_ik(p: Platform, n: int, sample: int, rows: list[Row], info: dict
     err_fast, err_ein = float(np.max(np.abs(fast - ref))), float(np.max(np.abs(ein - ref)))
     assert err_fast <= 1e-12, f"fast IK differs from the naive reference by {err_fast:.3e} m"
     assert err_ein <= 1e-12, f"einsum IK differs from the naive reference by {err_ein:.3e} m"
+    fast_all, numpy_all = p.leg_lengths(dofs), numpy_leg_lengths(p, dofs)
+    err_numpy = float(np.max(np.abs(fast_all - numpy_all)))
+    assert err_numpy <= 1e-12, f"fast IK differs from the numpy formulation by {err_numpy:.3e} m"
     info["ik_max_abs_error_vs_naive_m"] = {"fast": err_fast, "einsum": err_ein, "sample": sample}
+    info["ik_max_abs_error_vs_numpy_m"] = err_numpy
+    info["ik_kernel"] = load_kernel() is not None
 
-    t_fast = best_seconds(lambda: p.leg_lengths(dofs), repeats=7)
+    contenders = {"fast": lambda: p.leg_lengths(dofs), "numpy": lambda: numpy_leg_lengths(p, dofs)}
+    workdir = tempfile.mkdtemp(prefix="nvmp-ik-c-")
+    try:
+        libs, note = build_c_reference(workdir)
+        c_info: dict = {"compiler": note if libs else None, "skipped": None if libs else note, "builds": {}}
+        if not libs:
+            log(f"  {note}")
+        c_in = np.ascontiguousarray(dofs)
+        for flags, path in libs.items():
+            run = c_leg_lengths(path, p)
+            c_out = np.empty_like(c_in)
+            run(c_in, c_out)
+            err_c = float(np.max(np.abs(c_out - fast_all)))
+            assert err_c <= 1e-12, f"C ({flags}) differs from nvmp by {err_c:.3e} m"
+            c_info["builds"][flags] = {"max_abs_error_vs_nvmp_m": err_c}
+            contenders[f"C {flags}"] = lambda run=run, c_out=c_out: run(c_in, c_out)
+        best = best_interleaved(contenders, repeats=7)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
     t_ein = best_seconds(lambda: einsum_leg_lengths(p, dofs), repeats=3)
     t_naive = best_seconds(lambda: naive_batch(p, small), repeats=3)
-    fast_rate, ein_rate, naive_rate = n / t_fast, n / t_ein, sample / t_naive
+    fast_rate, numpy_rate, ein_rate, naive_rate = n / best["fast"], n / best["numpy"], n / t_ein, sample / t_naive
     label = f"IK batch {n:,} poses"
     naive_name = f"naive loop ({sample:,}, extrap.)"
+    for flags in libs:
+        c_rate = n / best[f"C {flags}"]
+        c_info["builds"][flags]["poses_per_s"] = c_rate
+        key = "o2" if flags == "-O2" else "o3_native"
+        # The target: at least scalar C -O2 measured in this run, on one core.
+        target = c_rate if flags == "-O2" else None
+        rows.append(
+            Row(f"{label}, fast path", fast_rate, "poses/s", c_rate, f"scalar C, cc {flags}, same run", target=target,
+                stat="best", key=f"ik_batch_fast_vs_c_{key}")
+        )  # fmt: skip
+    if "-O2" in libs:
+        rows.append(
+            Row(f"{label}, numpy formulation", numpy_rate, "poses/s", n / best["C -O2"], "scalar C, cc -O2, same run",
+                stat="best", key="ik_batch_numpy_vs_c_o2")
+        )  # fmt: skip
+    info["c_reference"] = c_info
     rows += [
+        Row(f"{label}, fast path", fast_rate, "poses/s", numpy_rate, "numpy formulation (fallback), same batch",
+            stat="best", key="ik_batch_fast_vs_numpy"),
         Row(f"{label}, fast path", fast_rate, "poses/s", naive_rate, naive_name, target=5e6, stat="best",
             key="ik_batch_fast_vs_naive"),
         Row(f"{label}, fast path", fast_rate, "poses/s", ein_rate, "einsum numpy, same batch", stat="best",
@@ -297,6 +419,77 @@ def bench_batch_ik(p: Platform, n: int, sample: int, rows: list[Row], info: dict
         Row(f"{label}, einsum numpy", ein_rate, "poses/s", naive_rate, naive_name, stat="best",
             key="ik_batch_einsum_vs_naive"),
     ]  # fmt: skip
+
+
+_STARTUP_CHILD = """
+import json, time
+
+
+def rss_mb():  # current RSS; ru_maxrss would carry the parent's peak across fork and exec
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) for ln in f if ln.startswith("VmRSS:")) / 1024
+
+
+t0 = time.perf_counter()
+import numpy
+from nvmp.core import kinematics
+t1 = time.perf_counter()
+rss0 = rss_mb()
+kernel = getattr(kinematics, "load_kernel", lambda: None)()  # a platform file's load would
+t2 = time.perf_counter()
+rss1 = rss_mb()
+from nvmp import default_platform
+p = default_platform()
+t3 = time.perf_counter()
+p.leg_lengths(p.neutral + 0.01)
+t4 = time.perf_counter()
+print(json.dumps({"import_nvmp_s": t1 - t0, "load_kernel_s": t2 - t1, "platform_s": t3 - t2, "first_call_s": t4 - t3,
+                  "rss_added_mb": rss1 - rss0, "kernel": kernel is not None}))
+"""
+
+
+def bench_kernel_startup(rows: list[Row], info: dict) -> None:
+    """What the kernel costs a process once: in child processes, cold (empty numba cache) then warm."""
+    log("IK kernel start-up cost (child processes, cold and warm numba cache) ...")
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="nvmp-numba-cache-") as cache:
+        env = os.environ | {"NUMBA_CACHE_DIR": cache}
+        for phase in ("cold", "warm", "warm again"):
+            t0 = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-c", _STARTUP_CHILD], env=env, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                info["kernel_startup"] = {"error": proc.stderr.strip()[-500:]}
+                log(f"  start-up child failed: {proc.stderr.strip()[-300:]}")
+                return
+            results[phase] = json.loads(proc.stdout) | {"process_s": wall}
+    info["kernel_startup"] = results
+    if not results["cold"]["kernel"]:
+        return
+    for phase, key in (("cold", "cold"), ("warm", "warm")):
+        r = results[phase]
+        rows.append(
+            Row(f"IK kernel first use, {phase} numba cache (import, load, 1st call)",
+                r["load_kernel_s"] + r["first_call_s"], "s", None, "", False, stat="once",
+                key=f"ik_kernel_start_{key}_s")
+        )  # fmt: skip
+
+
+def bench_small_batches(p: Platform, calls: int, rows: list[Row]) -> None:
+    """IK latency for the tick's batch sizes, against the numpy formulation (the code before the kernel)."""
+    log("IK latency for 1, 30 and 100 poses ...")
+    rng = np.random.default_rng(SEED)
+    for n in (1, 30, 100):
+        dofs = p.neutral + rng.uniform(-0.05, 0.05, (n, 6))
+        if n == 1:
+            dofs = dofs[0]
+        assert np.max(np.abs(p.leg_lengths(dofs) - numpy_leg_lengths(p, dofs))) <= 1e-12
+        fast_us = median_us(lambda d=dofs: p.leg_lengths(d), calls)
+        numpy_us = median_us(lambda d=dofs: numpy_leg_lengths(p, d), calls)
+        rows.append(
+            Row(f"IK {n} pose{'s' if n > 1 else ''}, leg_lengths", fast_us, "us", numpy_us,
+                "numpy formulation (before the kernel)", False, key=f"ik_{n}_poses_us")
+        )  # fmt: skip
 
 
 def bench_single_pose(p: Platform, calls: int, rows: list[Row], info: dict) -> None:
@@ -467,6 +660,12 @@ def machine_info() -> dict:
         blas = f"{blas.get('name')} {blas.get('version')}"
     except (AttributeError, KeyError, TypeError):
         blas = "unknown"
+    try:
+        import numba
+
+        numba_version = numba.__version__
+    except ImportError:
+        numba_version = None
     return {
         "processor": pyplatform.processor(),
         "cpu_model": model,
@@ -476,7 +675,9 @@ def machine_info() -> dict:
         "python": pyplatform.python_version(),
         "numpy": np.__version__,
         "blas": blas,
+        "numba": numba_version,
         "nvmp": nvmp.__version__,
+        "nvmp_path": os.path.dirname(os.path.abspath(nvmp.__file__)),
         "threads_env": {k: os.environ.get(k) for k in THREAD_VARS},
     }
 
@@ -487,7 +688,11 @@ def print_report(machine: dict, rows: list[Row], info: dict, args: argparse.Name
         f"machine: processor()={machine['processor']!r}, cpu {machine['cpu_model']!r}, "
         f"os.cpu_count()={machine['cpu_count']}, {machine['system']}"
     )
-    print(f"python {machine['python']}, numpy {machine['numpy']} ({machine['blas']}), nvmp {machine['nvmp']}")
+    print(
+        f"python {machine['python']}, numpy {machine['numpy']} ({machine['blas']}), numba {machine['numba']}, "
+        f"nvmp {machine['nvmp']} "
+        f"from {machine['nvmp_path']}"
+    )
     print("BLAS limited to ONE thread: " + ", ".join(f"{k}=1" for k in THREAD_VARS) + " set before importing numpy")
     print("throughputs and ride times: best of repeats; latencies: median of many calls after warm-up (gc off)")
     print()
@@ -520,8 +725,29 @@ def print_report(machine: dict, rows: list[Row], info: dict, args: argparse.Name
     err = info["ik_max_abs_error_vs_naive_m"]
     print(
         f"IK check: max |fast - naive| = {err['fast']:.1e} m, |einsum - naive| = {err['einsum']:.1e} m "
-        f"on {err['sample']:,} poses (asserted <= 1e-12 m)"
+        f"on {err['sample']:,} poses (asserted <= 1e-12 m); |fast - numpy formulation| = "
+        f"{info['ik_max_abs_error_vs_numpy_m']:.1e} m on the whole batch; compiled kernel in use: {info['ik_kernel']}"
     )
+    c = info["c_reference"]
+    if c["skipped"]:
+        print(f"C reference: SKIPPED, {c['skipped']}")
+    else:
+        checks = ", ".join(f"{flags}: {b['max_abs_error_vs_nvmp_m']:.1e} m" for flags, b in c["builds"].items())
+        print(
+            f"C reference: bench/ik_reference.c, {c['compiler']}, scalar, one core, preallocated output; "
+            f"max |C - nvmp| on the whole batch {checks} (asserted <= 1e-12 m)"
+        )
+    start = info.get("kernel_startup", {})
+    if "error" in start:
+        print(f"IK kernel start-up: child failed: {start['error'][-200:]}")
+    elif start:
+        parts = [
+            f"{phase} {r['load_kernel_s']:.2f} s import numba + load kernel, "
+            f"{1e3 * r['first_call_s']:.2f} ms 1st call, "
+            f"+{r['rss_added_mb']:.0f} MB RSS (process {r['process_s']:.2f} s)"
+            for phase, r in start.items()
+        ]
+        print("IK kernel start-up (child processes, fresh NUMBA_CACHE_DIR): " + "; ".join(parts))
     fk = info["fk"]
     print(
         f"FK check: Table 2 pose #1 recovered to {fk['pose_error']:.1e} (naive {fk['naive_pose_error']:.1e}) "
@@ -563,6 +789,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[Row] = []
     info: dict = {}
     bench_batch_ik(p, n=1_000_000 // k, sample=2_000 // k, rows=rows, info=info)
+    bench_kernel_startup(rows=rows, info=info)
+    bench_small_batches(p, calls=20_000 // k, rows=rows)
     bench_single_pose(p, calls=20_000 // k, rows=rows, info=info)
     bench_forward(p, calls=1_000 // k, rows=rows, info=info)
     bench_ride(p, frames=RIDE_FRAMES // k, loop_frames=5_000 // k, rows=rows, info=info)
