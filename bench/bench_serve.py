@@ -22,11 +22,16 @@ client never sees one, its SetPositionMessage for "/platform" are counted instea
 Reported per phase: per-client pose frames/s (min / p5 / median / max, clients >= 57), the largest gap
 between two pose frames, wire latency (server serialisation -> client decode, perf_counter is the
 system-wide CLOCK_MONOTONIC on Linux so both processes share it), bytes/s, messages/s and websocket
-frames/s per client; the server's tick lateness / work / rate from its STATS.json (its ~10 s window,
-read at the end of the measurement) and the tick count over the window; server CPU from
-/proc/<pid>/stat utime+stime deltas (100 % = one core, also given as % of all cores); server RSS
-(VmRSS) before clients and at the end, and its peak (VmHWM); this load-client process's own CPU
-(getrusage), so a reader knows how much of the machine the clients took.
+frames/s per client, and messages/s and KiB/s per client by kind: scene (node updates, poses,
+background), gui (every GUI message but a chart's data), chart (a uPlot's data) and other
+(notifications, camera, scripts); a message's bytes are its own binary arrays plus its share (by
+msgpack size) of its frame's header and compressed msgpack, so the kinds add up to the total. GUI
+updates are also counted by the property they set ("value", "content", "data"). Then the server's
+tick lateness / work / rate from its STATS.json (its ~10 s window, read at the end of the
+measurement) and the tick count over the window; server CPU from /proc/<pid>/stat utime+stime
+deltas (100 % = one core, also given as % of all cores); server RSS (VmRSS) before clients and at
+the end, and its peak (VmHWM); this load-client process's own CPU (getrusage), so a reader knows
+how much of the machine the clients took.
 
 Goal checked (main phase): every client >= 57 pose frames/s, tick lateness p99 < 4 ms, server CPU
 < 60 % (of ONE core; the %-of-machine figure is printed alongside).
@@ -55,7 +60,9 @@ import time
 from collections import deque
 from pathlib import Path
 
+import msgspec
 import numpy as np
+import zstandard
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import viser_wire as wire  # noqa: E402
@@ -73,6 +80,67 @@ NCPU = os.cpu_count() or 1
 
 LEGS = wire.raw_of("/legs")
 PLATFORM = wire.raw_of("/platform")
+KINDS = ("scene", "gui", "chart", "other")
+# Messages that are not the 3D scene nor a GUI control: notifications, the camera, scripts, commands.
+OTHER_PREFIXES = ("Notification", "RemoveNotification", "SetCamera", "RunJavascript", "Register", "Command",
+                  "RemoveCommand", "ThemeConfiguration", "FileTransfer", "ShareUrl", "SetGuiPanelLabel")  # fmt: skip
+
+
+def kind_of(m: wire.WireMessage) -> str:
+    """scene (node updates, poses, background), chart (a uPlot's data), gui (every other GUI
+    message) or other."""
+    ty = m.type
+    if ty == "GuiUpdateMessage":
+        return "chart" if m.updates is not None and "data" in m.updates else "gui"
+    if ty.startswith("Gui"):
+        return "gui"
+    if ty.startswith(OTHER_PREFIXES):
+        return "other"
+    return "scene"
+
+
+def gui_key(m: wire.WireMessage) -> str | None:
+    """What a GuiUpdateMessage updates ("value", "content", "data", ...), for the GUI breakdown."""
+    if m.type != "GuiUpdateMessage" or m.updates is None:
+        return None
+    return ",".join(sorted(m.updates))
+
+
+class _RawWindow(msgspec.Struct):
+    messages: list[msgspec.Raw]
+    timestampSec: float = 0.0  # noqa: N815  (wire field name)
+    binaryBufferLengths: list[int] = msgspec.field(default_factory=list)  # noqa: N815
+
+
+_raw_window_decoder = msgspec.msgpack.Decoder(_RawWindow)
+_message_decoder = msgspec.msgpack.Decoder(wire.WireMessage)
+_zstd = zstandard.ZstdDecompressor()
+_PLACEHOLDER = b"__binary_index"
+
+
+def decode_window_sized(data: bytes) -> tuple[wire.WireWindow, list[int]]:
+    """`wire.decode_window`, plus the bytes of the frame each message accounts for: its binary
+    buffers exactly (viser appends them in message order), and the rest of the frame (header,
+    compressed msgpack, padding) shared in proportion to each message's msgpack size. The
+    sizes add up to len(data)."""
+    ulen = int.from_bytes(data[0:8], "little")
+    clen = int.from_bytes(data[8:16], "little")
+    raw = _raw_window_decoder.decode(_zstd.decompress(memoryview(data)[16 : 16 + clen], max_output_size=ulen))
+    lengths = raw.binaryBufferLengths
+    messages, own, packed = [], [], []
+    index = 0
+    for r in raw.messages:
+        messages.append(_message_decoder.decode(r))
+        k = bytes(r).count(_PLACEHOLDER) if lengths else 0
+        own.append(sum(lengths[index : index + k]))
+        index += k
+        packed.append(len(r))
+    rest = len(data) - sum(own)
+    total = sum(packed) or 1
+    sizes = [o + rest * p / total for o, p in zip(own, packed, strict=True)]
+    return wire.WireWindow(messages, raw.timestampSec, lengths), sizes
+
+
 URL_RE = re.compile(r"http://(?:127\.0\.0\.1|localhost):(\d+)")
 
 
@@ -164,6 +232,9 @@ class Client:
         self.msgs = 0
         self.nbytes = 0
         self.types: dict[str, int] = {}
+        self.kind_msgs = dict.fromkeys(KINDS, 0)
+        self.kind_bytes = dict.fromkeys(KINDS, 0.0)
+        self.gui_keys: dict[str, int] = {}
         self.first_pose: float | None = None
         self.recording = False
         self.last_pose = 0.0
@@ -179,8 +250,11 @@ class Client:
         self.plat_samples = 0
         self.ws = None
 
-    def snapshot(self) -> tuple[int, int, int, int, int, dict[str, int]]:
-        return self.legs, self.plat, self.ws_frames, self.msgs, self.nbytes, dict(self.types)
+    def snapshot(self) -> tuple:
+        return (
+            self.legs, self.plat, self.ws_frames, self.msgs, self.nbytes, dict(self.types),
+            dict(self.kind_msgs), dict(self.kind_bytes), dict(self.gui_keys),
+        )  # fmt: skip
 
     async def run(self, uri: str, stop: asyncio.Event) -> None:
         from websockets.asyncio.client import connect
@@ -207,19 +281,25 @@ class Client:
             self.connected = False
 
     async def _receive(self, ws) -> None:
-        decode = wire.decode_window
+        decode = decode_window_sized
         perf = time.perf_counter
-        types = self.types
+        types, kind_msgs, kind_bytes, gui_keys = self.types, self.kind_msgs, self.kind_bytes, self.gui_keys
         async for data in ws:
             t = perf()
             self.ws_frames += 1
             self.nbytes += len(data)
-            window = decode(data)
+            window, sizes = decode(data)
             legs = plat = 0
             legs_msg = plat_msg = None
-            for m in window.messages:
+            for m, size in zip(window.messages, sizes, strict=True):
                 ty = m.type
                 types[ty] = types.get(ty, 0) + 1
+                kind = kind_of(m)
+                kind_msgs[kind] += 1
+                kind_bytes[kind] += size
+                key = gui_key(m)
+                if key is not None:
+                    gui_keys[key] = gui_keys.get(key, 0) + 1
                 if ty == "SceneNodeUpdateMessage":
                     if m.name == LEGS and m.updates is not None and "batched_positions" in m.updates:
                         legs += 1
@@ -461,7 +541,15 @@ async def run_phase(n: int, duration: float, args: argparse.Namespace, workdir: 
 def summarise_clients(clients: list[Client], snaps0: list, snaps1: list, wall: float) -> dict:
     fps, basis, bps, mps, wps, gaps, lats = [], [], [], [], [], [], []
     type_rates: dict[str, list[float]] = {}
+    kind_mps: dict[str, list[float]] = {k: [] for k in KINDS}
+    kind_bps: dict[str, list[float]] = {k: [] for k in KINDS}
+    key_rates: dict[str, list[float]] = {}
     for c, s0, s1 in zip(clients, snaps0, snaps1, strict=True):
+        for k in KINDS:
+            kind_mps[k].append((s1[6][k] - s0[6][k]) / wall)
+            kind_bps[k].append((s1[7][k] - s0[7][k]) / wall)
+        for key, count in s1[8].items():
+            key_rates.setdefault(key, []).append((count - s0[8].get(key, 0)) / wall)
         use_legs = c.legs > 0
         basis.append("legs" if use_legs else ("platform" if c.plat else "none"))
         fps.append(((s1[0] - s0[0]) if use_legs else (s1[1] - s0[1])) / wall)
@@ -488,6 +576,16 @@ def summarise_clients(clients: list[Client], snaps0: list, snaps1: list, wall: f
         "ws_frames_per_s_per_client": summary(wps),
         "msg_types_per_s_median": {
             ty: round(float(np.median(v + [0.0] * (len(clients) - len(v)))), 2) for ty, v in sorted(type_rates.items())
+        },
+        "by_kind_per_client_median": {
+            k: {
+                "msgs_per_s": round(float(np.median(kind_mps[k])), 2),
+                "kib_per_s": round(float(np.median(kind_bps[k])) / 1024, 2),
+            }
+            for k in KINDS
+        },
+        "gui_updates_per_s_median": {
+            key: round(float(np.median(v + [0.0] * (len(clients) - len(v)))), 2) for key, v in sorted(key_rates.items())
         },
         "legs_instances": sorted({c.instances for c in clients if c.instances is not None}),
         "moving": {
@@ -533,6 +631,13 @@ def print_phase(p: dict) -> None:
     )
     steady = {k: v for k, v in p["msg_types_per_s_median"].items() if v >= 0.5}
     print(f"  message types per client per s (median, >= 0.5/s): {steady}")
+    kinds = p["by_kind_per_client_median"]
+    print(
+        "  by kind per client (median): "
+        + ", ".join(f"{k} {v['msgs_per_s']:.1f} msgs/s {v['kib_per_s']:.1f} KiB/s" for k, v in kinds.items())
+    )
+    keys = {k: v for k, v in p["gui_updates_per_s_median"].items() if v >= 0.1}
+    print(f"  GUI updates per client per s by property (median, >= 0.1/s): {keys}")
     mv = p["moving"]
     print(
         f"  moving: /legs changed in {mv['legs_changed_samples']}/{mv['legs_samples']} 1-s samples,"
