@@ -10,8 +10,8 @@ from conftest import RawTab, free_port, wait_for
 
 from nvmp import default_platform
 from nvmp.cli.cli import main
-from nvmp.web.plot_panel import PlotPanel
-from nvmp.web.server import App, ServeError, TickStats, check_port_free, lan_addresses
+from nvmp.web.plot_panel import CHART_HZ, PlotPanel
+from nvmp.web.server import RATE_HZ, App, ServeError, TickStats, check_port_free, lan_addresses
 
 
 def test_busy_port_is_reported_not_silently_moved():
@@ -77,15 +77,17 @@ def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
     monkeypatch.setattr(
         PlotPanel, "_send", staticmethod(lambda handle, data: sent.append((app.stats.ticks, id(handle))))
     )
-    app.chart_budget.per_tick = 1  # 60 charts/s shared by 12 tabs: 5/s each, below the 10/s cap
+    app.chart_budget.per_tick = 1  # 60 charts/s shared by 16 tabs: 3.75/s each, below the 5/s cap
+    n_tabs = 16
+    assert RATE_HZ / n_tabs < CHART_HZ  # the budget, not each tab's own rate, is what limits
     tabs = []
     try:
-        for _ in range(12):
+        for _ in range(n_tabs):
             tabs.append(RawTab(app.port))
         wait = time.monotonic() + 20
-        while len(app.views) < 12 and time.monotonic() < wait:
+        while len(app.views) < n_tabs and time.monotonic() < wait:
             time.sleep(0.05)
-        assert len(app.views) == 12
+        assert len(app.views) == n_tabs
         handles = {id(view.panel.plots.charts["dofs"]): view.session.id for view in app.views}
         time.sleep(1.0)  # every tab has history and has had its first chart
         start, first = app.stats.ticks, len(sent)
@@ -96,7 +98,7 @@ def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
         assert len(window) >= 0.9 * ticks  # the budget is used, not wasted
         per_tab = Counter(handles[h] for _, h in window)
         assert set(per_tab) == set(handles.values())  # only the tabs' corner charts, all of them
-        share = ticks / 12
+        share = ticks / n_tabs
         assert all(0.8 * share <= n <= 1.2 * share for n in per_tab.values()), (share, per_tab)
     finally:
         for tab in tabs:

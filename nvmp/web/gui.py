@@ -1,11 +1,13 @@
 """One trainee's control panel in viser: DOF inputs, hotkeys, commands, info panels, help.
 
 Every control only changes the trainee's `Session` (nvmp/sim/session.py); the 60 Hz loop does the
-rest. Info panels are refreshed only when their text changes: 4 times a second for two seconds
-after the trainee's own input, once a second while the platform moves by itself (demo, later ride
-files), and at once when the warning state flips. Each panel update costs the server ~0.1 ms
-plus its share of a websocket message; at 30 tabs in motion, 5 updates/s each cost ~10 % of a
-core (measured with bench/bench_serve.py), so passive motion refreshes slowly.
+rest. Info panels are refreshed at the rate a person reads them, and only when their text changes:
+twice a second for two seconds after the trainee's own input, once a second while the platform
+moves by itself (demo, ride, joystick, network), and at once when the warning state flips. The
+Status window's three blocks (status, legs, timing) are one HTML control, so a refresh is one
+message. Each message costs the server its setter and a share of a websocket message; at 30 tabs
+in motion, 5 updates/s each cost ~10 % of a core (measured with bench/bench_serve.py), so passive
+motion refreshes slowly.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from nvmp.web.scene import OPTIONAL_PARTS, PlatformScene
 from nvmp.web.viser_adapter import forget_upload, guard_uploads, run_javascript
 
 UPLOAD_LIMIT = 32 * 2**20  # bytes
-PANEL_HZ_INTERACTIVE = 4.0  # after the trainee's own input
+PANEL_HZ_INTERACTIVE = 2.0  # after the trainee's own input
 PANEL_HZ_PASSIVE = 1.0  # while the platform moves by itself
 INTERACTIVE_S = 2.0
 # Hotkeys exactly as the paper: lower case one step positive, upper case (Shift) one step negative.
@@ -328,6 +330,7 @@ class TraineePanel:
         self._last_panel = self._last_timing = 0.0
         self._last_danger = self._last_violated = None
         self._texts: dict[str, str] = {}
+        self._info_parts = {"status": "", "pistons": "", "timing": ""}  # the Status window, top to bottom
         # The Record button (a viser thread) and a joystick's record button (the joystick thread)
         # may toggle at the same moment: one toggle at a time, or two recorders would start.
         self._record_lock = threading.Lock()
@@ -403,9 +406,9 @@ class TraineePanel:
         # The info blocks of the paper's Figure 4 corners, in a window floating at the top left.
         self.info = gui.add_panel()
         with self.info.add_tab("Status"):
+            # One control for the three blocks (the page shows each in its own div, as three
+            # controls did): a refresh that changes them is one message, not three.
             self.status = gui.add_html("")
-            self.pistons = gui.add_html("")
-            self.timing = gui.add_html("")
         self.info.float(x=12, y=12, width=330)
         self.plots = PlotPanel(client, session, self._notify, chart_budget, self.jobs)
 
@@ -625,11 +628,13 @@ class TraineePanel:
         self._refresh_ride()
         self.joystick.refresh()
         self.network.refresh()
-        self._set("pistons", self.pistons, pistons_html(self.session, report))
-        self._set("status", self.status, status_html(self.session, report))
+        parts = self._info_parts
+        parts["status"] = status_html(self.session, report)
+        parts["pistons"] = pistons_html(self.session, report)
         if force or now - self._last_timing >= 1.0:
             self._last_timing = now
-            self._set("timing", self.timing, timing_html(self.session, self._stats()))
+            parts["timing"] = timing_html(self.session, self._stats())
+        self._set("status", self.status, "".join(f"<div>{text}</div>" for text in parts.values()))
 
     def _refresh_ride(self) -> None:
         p = self.session.playback

@@ -3,9 +3,12 @@
 The 60 Hz loop keeps every frame's telemetry in the session's `History`; this panel turns the
 chosen window of it into uPlot charts at CHART_HZ (corner) or LARGE_HZ (large view, every chart),
 decimated to at most MAX_POINTS samples that keep every peak (`telemetry.decimate`). A uPlot
-update re-sends its whole window as float64, so decimation is what keeps 30 tabs of charts
-affordable (measured in bench/bench_serve.py). Pause freezes the charts on a snapshot of
-the window; the exports (CSV of the window at the full 60 Hz, PNG of the chart) use what is shown.
+update re-sends its whole window, every series, as raw arrays (viser does not compress them), so
+the bytes a tab receives are points x series x rate: the arrays go as float32 (the telemetry is
+float32 already; time too while float32 resolves a frame, see `uplot_arrays`), and the corner
+chart is redrawn 5 times a second, which keeps a tab with its chart open within 80 KiB/s
+(docs/performance.md#per-tab-cost). Pause freezes the charts on a snapshot of the window; the
+exports (CSV of the window at the full 60 Hz, PNG of the chart) use what is shown.
 """
 
 from __future__ import annotations
@@ -23,14 +26,19 @@ from nvmp.web.charts import LIMIT_COLOR, ChartSpec, chart_arrays, chart_specs, r
 from nvmp.web.gui_events import user_only
 from nvmp.web.viser_adapter import send_uplot_data
 
-CHART_HZ = 10.0
+# The corner chart's redraws a second. The DOF chart is 13 arrays of 120 points: 6.2 KB of float32
+# a redraw, 31 KiB/s at 5 Hz (at 10 Hz in float64 it was 121 KiB/s, three quarters of a tab's bytes).
+CHART_HZ = 5.0
 LARGE_HZ = 5.0
 # Charts sent per 60 Hz tick for ALL tabs together: a chart update costs ~0.25 ms in the tick and
-# its share of viser's event loop (serialising ~12 KB), so the total is capped to keep the 3D
-# frames at 60 Hz. 5 per tick (300/s) gives 30 corner charts their full 10 updates/s; beyond 30
-# tabs each tab's rate shrinks. Measured at 30 tabs (bench/bench_serve.py): the frames stay at
-# 60/s, and the server takes ~4 % of a core more than with 3 per tick (6 updates/s per tab).
+# its share of viser's event loop, so the total is capped to keep the 3D frames at 60 Hz. 5 per
+# tick (300/s) gives 60 corner charts their full 5 updates/s; beyond that each tab's rate shrinks.
+# A large view's 8 charts go together in a tick of their own (one tab's whole set a tick), so with
+# the large view in every one of 30 tabs each gets about 2 refreshes a second.
 CHARTS_PER_TICK = 5
+# float32 holds the simulation time to better than a frame (1/60 s) below 2**17 s (36 h of one tab);
+# beyond that the time axis goes as float64.
+FLOAT32_TIME_S = 2.0**17
 
 
 class ChartBudget:
@@ -105,6 +113,15 @@ def uplot_series(spec: ChartSpec) -> tuple[dict, ...]:
     return tuple(series)
 
 
+def uplot_arrays(spec: ChartSpec, t: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+    """`charts.chart_arrays` in float32: half the bytes, drawn the same. The telemetry columns are
+    float32 already; the time axis goes as float32 while that still tells frames apart (below
+    FLOAT32_TIME_S), as float64 after."""
+    arrays = chart_arrays(spec, t, rows)
+    x = arrays[0] if len(t) and abs(float(t[-1])) >= FLOAT32_TIME_S else arrays[0].astype(np.float32)
+    return (x, *(a.astype(np.float32) for a in arrays[1:]))
+
+
 class PlotPanel:
     def __init__(
         self,
@@ -123,7 +140,8 @@ class PlotPanel:
         self.specs = chart_specs(session.platform)
         self._titles = {spec.title: key for key, spec in self.specs.items()}
         # Tabs update their charts in different ticks (a phase per tab), not all 30 in one.
-        self._phase = (session.id % 6) / 60.0
+        ticks = max(1, round(60.0 / CHART_HZ))
+        self._phase = (session.id % ticks) / 60.0
         self._due: float | None = None  # when the charts are sent next
         self._drawn_frozen = False
         self._columns = {key: sorted({ser.column for ser in spec.series}) for key, spec in self.specs.items()}
@@ -247,7 +265,7 @@ class PlotPanel:
         full = np.zeros((len(t), WIDTH))
         full[:, columns] = small
         for key in keys:
-            self._send(self.charts[key], chart_arrays(self.specs[key], t, full))
+            self._send(self.charts[key], uplot_arrays(self.specs[key], t, full))
 
     @staticmethod
     def _send(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) -> None:

@@ -13,10 +13,14 @@ Scene tree (names are part of the contract with the load benchmark and the brows
 Per moving frame the scene queues exactly two messages: one SceneNodeUpdate of the visible
 flying frame's instance pose and one of the legs' twelve instance poses. (A plain scene node
 needs separate position and orientation messages; a one-instance batched GLB moves with one.)
-They are queued directly (viser's public setters cost ~40 us each, half of it an np.allclose,
-and at 30 tabs that cost decides whether 60 Hz holds: ../shared/reference/viser-notes.md);
-viser is pinned exactly, so the message classes are stable. Colours and the background are
-sent only when they change.
+Two is the least viser 1.1.1 allows: it has no message that moves two nodes, the legs run
+between the base and the flying frame so they cannot ride on it, and one batched node draws one
+geometry (a cylinder, or one GLB) for all its instances, one colour per instance. The poses go
+as float32 (what viser draws), and the flying frame's position or orientation only when it
+changed (a pure heave, park and neutral moves, keeps its orientation). They are queued directly
+(viser's public setters cost ~40 us each, half of it an np.allclose, and at 30 tabs that cost
+decides whether 60 Hz holds: ../shared/reference/viser-notes.md); viser is pinned exactly, so
+the message classes are stable. Colours and the background are sent only when they change.
 """
 
 from __future__ import annotations
@@ -78,6 +82,7 @@ class PlatformScene:
         }
         self._cabin = True
         self._frame_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self._frame_sent: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # node -> float32 pose it shows
         labels = scene.add_frame("/labels", show_axes=False)
         self.optional["labels"] = labels
         for letter, a in zip(platform.letters, platform.base_joints, strict=True):
@@ -115,14 +120,18 @@ class PlatformScene:
         self._cabin = visible
 
     def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
-        queue_node_update(
-            self._scene,
-            name,
-            {
-                "batched_positions": position.astype(np.float32).reshape(1, 3),
-                "batched_wxyzs": wxyz.astype(np.float32).reshape(1, 4),
-            },
-        )
+        """The frame's instance pose; a field equal (in float32) to what the node shows is left out."""
+        position = position.astype(np.float32).reshape(1, 3)
+        wxyz = wxyz.astype(np.float32).reshape(1, 4)
+        sent = self._frame_sent.get(name)
+        updates = {}
+        if sent is None or not np.array_equal(sent[0], position):
+            updates["batched_positions"] = position
+        if sent is None or not np.array_equal(sent[1], wxyz):
+            updates["batched_wxyzs"] = wxyz
+        if updates:
+            self._frame_sent[name] = (position, wxyz)
+            queue_node_update(self._scene, name, updates)
 
     def set_background(self, danger: bool) -> None:
         if danger != self._danger:
