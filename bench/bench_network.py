@@ -145,8 +145,9 @@ def run_phase(label: str, seconds: float, traffic: str) -> dict:
 
 def stop_latency(trials: int) -> None:
     """STOP: ms from MoogOutput.stop() to the first PARK's kernel arrival at a fake base (the
-    tests' independent peer), quiet and with a thread hogging the GIL (tests/test_network.py)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    tests' independent peer), quiet and with a thread hogging the GIL (tests/io/test_network.py)."""
+    tests = Path(__file__).resolve().parent.parent / "tests"
+    sys.path[:0] = [str(tests / "io"), str(tests)]  # test_network, and the peer it imports
     from test_network import _stop_to_park_ms  # noqa: PLC0415 (only for this phase)
 
     for hog in (False, True):

@@ -16,7 +16,7 @@ from nvmp.core.limits import check_leg_lengths, dof_violations
 from nvmp.core.scaling import scale
 from nvmp.formats.platform_file import dumps_platform, loads_platform
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 P = default_platform()
 DEG = math.pi / 180
 

@@ -15,7 +15,7 @@ import pytest
 from conftest import RawTab, free_port, wait_for
 from moog_test_peer import IDLE, NEW_POSITION, PARK, FakeBase
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 NVMP = Path(sys.executable).with_name("nvmp")
 
 

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from nvmp import Platform, default_platform
 from nvmp.io import meshes as nm
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 P = default_platform()
 FACE_BUDGET = 20_000
 

@@ -157,7 +157,7 @@ def test_platform_json_has_the_dynamics(capsys):
 
 
 def test_analyze_a_sample_ride_with_its_dynamics(capsys):
-    ride = str(Path(__file__).resolve().parent.parent / "rides" / "smooth_vehicle.ride")
+    ride = str(Path(__file__).resolve().parents[2] / "rides" / "smooth_vehicle.ride")
     code, out, _ = run(capsys, "analyze", ride, "--json", "--dynamics-on", "input", "--method", "exact")
     (d,) = json.loads(out)
     assert code == 0 and d["dynamics_pose"] == "input" and d["methods"] == ["exact"]
@@ -184,7 +184,7 @@ def test_serve_network_options_are_checked(args, message):
 
 # ---- issue 11: pipes, ports, closed stdout, unknown suffixes ---------------------------------
 NVMP = Path(sys.executable).with_name("nvmp")
-RIDES = Path(__file__).resolve().parent.parent / "rides"
+RIDES = Path(__file__).resolve().parents[2] / "rides"
 
 
 def legal_poses(seed: int, n: int = 25) -> np.ndarray:
