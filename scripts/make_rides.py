@@ -9,7 +9,7 @@ channel order roll, pitch, heave, surge, yaw, sway). The seeds are fixed: for ea
 Run: python scripts/make_rides.py [--check]
   (no option)  write the six files and print their figures (a Markdown table, as in rides/README.md)
   --check      regenerate in memory and exit 1 if any file in rides/ differs, byte for byte
-               (tests/test_ride_synth.py runs this, so the shipped rides stay what the script makes)
+               (tests/analysis/test_ride_synth.py runs this, so the shipped rides stay what the script makes)
 """
 
 from __future__ import annotations

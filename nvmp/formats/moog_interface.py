@@ -135,7 +135,7 @@ def to_moog(dofs: np.ndarray, revision: str = "E11", neutral_heave: float = 0.22
     C Rx(a) C^T = Rx(a) (same axis), C Ry(a) C^T = Ry(-a) and C Rz(a) C^T = Rz(-a) (conjugating by
     a half turn about x flips the y and z axes), hence Q' = Rz(-yaw) Ry(-pitch) Rx(roll): the same
     3-2-1 form with roll unchanged and pitch, yaw negated (+pitch is nose up in Moog's frame; it
-    lowers the front in NVMP's). tests/test_moog_interface.py checks this with rotation matrices.
+    lowers the front in NVMP's). tests/formats/test_moog_interface.py checks this with rotation matrices.
     That Moog uses the same 3-2-1 order and rotation point is NVMP's assumption [A].
 
     Heave: NVMP's heave is z up from the settled pose. Moog's z down gives, in software revision

@@ -249,7 +249,7 @@ def test_nan_counts_as_neutral():
 
 
 # ---- dynamics ----------------------------------------------------------------------------------
-STATIC = 1436.4890275  # N per leg at neutral for the default 550 kg (tests/test_dynamics.py)
+STATIC = 1436.4890275  # N per leg at neutral for the default 550 kg (tests/core/test_dynamics.py)
 
 
 def test_dynamics_of_a_still_ride():

@@ -36,7 +36,7 @@ ARGS = [
 # Screenshots the tests take are kept here for a human to look at (not in the repository).
 SHOTS = Path(os.environ.get("NVMP_SCREENSHOTS", "/tmp/nvmp-screenshots"))
 # The server's joystick backend: scripted, so tests plug, move and unplug devices
-# (tests/test_joystick_pygame.py covers the real pygame/SDL backend).
+# (tests/io/test_joystick_pygame.py covers the real pygame/SDL backend).
 JOYSTICKS = ScriptedBackend()
 
 
