@@ -6,15 +6,13 @@ are import-linter contracts in pyproject.toml, checked by `lint-imports` in the 
 
 import re
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
-from nvmp import default_platform
 from nvmp.core import kinematics
 
-ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from import_cycles import import_circles  # noqa: E402
@@ -42,6 +40,6 @@ def test_architecture_names_only_files_that_exist():
     assert missing == []
 
 
-def test_the_model_assembly_mode_is_the_twist_jacobian_sign_at_neutral():
-    p = default_platform()
+def test_the_model_assembly_mode_is_the_twist_jacobian_sign_at_neutral(platform):
+    p = platform
     assert p.assembly_mode == np.sign(np.linalg.det(kinematics.twist_jacobian(p, p.neutral))) == -1.0

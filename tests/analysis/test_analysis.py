@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import RIDES
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -493,9 +494,7 @@ def test_cli_json_and_method(capsys, rides):
 
 
 def test_cli_dynamics_of_a_sample_ride(capsys):
-    from pathlib import Path
-
-    sample = str(Path(__file__).resolve().parents[2] / "rides" / "daytona.ride")
+    sample = str(RIDES / "daytona.ride")
     code, out, _ = run(capsys, sample, "--json", "--method", "heuristic")
     (d,) = json.loads(out)
     assert code == 0 and d["dynamics_pose"] == "heuristic" and d["singular_frames"] == 0
@@ -660,9 +659,7 @@ def test_chunking_never_changes_a_figure(frames, chunk, seed):
 
 # ---- the report says which dynamics figures come from the scaling's jumps (issue 11, item 12) ----
 def test_report_tells_scaling_jumps_from_the_ride_itself(capsys):
-    from pathlib import Path
-
-    ride = str(Path(__file__).resolve().parents[2] / "rides" / "smooth_vehicle.ride")
+    ride = str(RIDES / "smooth_vehicle.ride")
     scaled = analyze_cli_json(capsys, ride)
     unscaled = analyze_cli_json(capsys, ride, "--dynamics-on", "input")
     # The scaled pose: tens of kN and > 10 g from the heuristic's frame-to-frame jumps ...

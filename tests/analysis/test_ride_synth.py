@@ -4,17 +4,16 @@ import importlib.util
 import subprocess
 import sys
 from functools import cache
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from nvmp import default_platform
 from nvmp.analysis.ride_synth import KINDS, soft_limit, synthesize
 from nvmp.core.dofs import ROLL, SWAY
 from nvmp.core.scaling import scale
 
-ROOT = Path(__file__).resolve().parents[2]
 P = default_platform()
 # The shipped rides (scripts/make_rides.py RIDES): kind -> (seconds, seed), and the band of
 # violated frames the paper's Table 1 ride of the same character asks for.

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import NVMP, RIDES, TABLE2
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -58,7 +59,7 @@ def test_ik_table_flags_out_of_range_legs(capsys, tmp_path):
     lines = out.strip().splitlines()
     assert code == 0 and lines[0] == "row,A,B,C,D,E,F,out of range"
     values = [float(v) for v in lines[1].split(",")[1:7]]
-    np.testing.assert_allclose(values, P.leg_lengths([-0.175, 0.035, 0.148, 0.251, 0.035, -0.013]), atol=1e-6)
+    np.testing.assert_allclose(values, P.leg_lengths(TABLE2[0]), atol=1e-6)
     assert lines[1].endswith(",") and "C long by 0.044318 m; D long by 0.044318 m" in lines[3]
     assert run(capsys, "ik", "--strict", str(path))[0] == 1
 
@@ -70,7 +71,7 @@ def test_ik_json_from_stdin(capsys, monkeypatch):
 
 
 def test_fk_round_trip_and_errors(capsys, monkeypatch):
-    poses = np.array([[-0.175, 0.035, 0.148, 0.251, 0.035, -0.013], [0.131, -0.105, -0.218, 0.260, -0.092, 0.006]])
+    poses = TABLE2[:2]
     lengths = P.leg_lengths(poses)
     text = "\n".join(",".join(repr(float(v)) for v in row) for row in lengths) + "\n0.3,2,0.3,2,0.3,2\n"
     code, out, err = run(capsys, "fk", "--json", stdin=text, monkeypatch=monkeypatch)
@@ -101,9 +102,8 @@ def test_help_explains_units_and_conventions(capsys):
 
 def test_console_script_installed():
     # The console script sits next to the interpreter running the tests (the venv's bin/).
-    exe = Path(sys.executable).with_name("nvmp")
-    assert exe.exists(), f"{exe} missing: install the package (pip install -e .)"
-    done = subprocess.run([exe, "ik", "-"], input="0,0,0,0,0,0\n", capture_output=True, text=True, timeout=60)
+    assert NVMP.exists(), f"{NVMP} missing: install the package (pip install -e .)"
+    done = subprocess.run([NVMP, "ik", "-"], input="0,0,0,0,0,0\n", capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "0.739000" in done.stdout
 
 
@@ -157,7 +157,7 @@ def test_platform_json_has_the_dynamics(capsys):
 
 
 def test_analyze_a_sample_ride_with_its_dynamics(capsys):
-    ride = str(Path(__file__).resolve().parents[2] / "rides" / "smooth_vehicle.ride")
+    ride = str(RIDES / "smooth_vehicle.ride")
     code, out, _ = run(capsys, "analyze", ride, "--json", "--dynamics-on", "input", "--method", "exact")
     (d,) = json.loads(out)
     assert code == 0 and d["dynamics_pose"] == "input" and d["methods"] == ["exact"]
@@ -183,8 +183,6 @@ def test_serve_network_options_are_checked(args, message):
 
 
 # ---- issue 11: pipes, ports, closed stdout, unknown suffixes ---------------------------------
-NVMP = Path(sys.executable).with_name("nvmp")
-RIDES = Path(__file__).resolve().parents[2] / "rides"
 
 
 def legal_poses(seed: int, n: int = 25) -> np.ndarray:

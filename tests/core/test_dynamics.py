@@ -326,10 +326,10 @@ def test_pitch_acceleration_through_a_whole_sampled_motion():
         )
     )
 )
-def test_the_live_loops_frame_dynamics_equals_the_general_path(arrays):
+def test_the_live_loops_frame_dynamics_equals_the_general_path(platform, arrays):
     from nvmp.core.dynamics import frame_dynamics, platform_motion, solve_dynamics
 
-    p = default_platform()
+    p = platform
     x, v, a = (np.array(values).reshape(-1, 6) for values in arrays)
     x = x * [1, 1, 1, 0.4, 0.6, 0.6] + p.neutral  # near neutral: mostly legal, some beyond the legs
     fast = frame_dynamics(p, p.inverse(x), kin.positions(p, x), x, v, a)

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import TABLE2
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -13,13 +14,6 @@ from nvmp.core import kinematics as kin
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
 
 P = default_platform()
-TABLE2 = np.array(
-    [
-        [-0.175, 0.035, 0.148, 0.251, 0.035, -0.013],
-        [0.131, -0.105, -0.218, 0.260, -0.092, 0.006],
-        [-0.087, -0.340, 0.061, 0.254, -0.114, 0.035],
-    ]
-)
 
 
 def pose(**kw):

@@ -1,25 +1,17 @@
 """DOF scaling: the paper's heuristic and the exact method."""
 
-import dataclasses
-
 import numpy as np
 import pytest
+from conftest import TABLE2, with_fields
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from nvmp import Platform, default_platform
+from nvmp import default_platform
 from nvmp.core.dofs import HEAVE, ROLL, SURGE, YAW
 from nvmp.core.scaling import _SCALAR_BELOW, CYCLE_BUDGET, EXACT_TOLERANCE, heuristic_trace, scale
 
 P = default_platform()
-TABLE2 = np.array(
-    [
-        [-0.175, 0.035, 0.148, 0.251, 0.035, -0.013],
-        [0.131, -0.105, -0.218, 0.260, -0.092, 0.006],
-        [-0.087, -0.340, 0.061, 0.254, -0.114, 0.035],
-    ]
-)
 SURGE_025 = np.array([0, 0, 0, 0.2286, 0.25, 0])
 
 any_float = st.floats(allow_nan=True, allow_infinity=True)
@@ -28,11 +20,6 @@ poses_anything = arrays(np.float64, 6, elements=any_float)
 poses_beyond = arrays(np.float64, 6, elements=st.floats(-2, 2)).map(
     lambda u: P.neutral + u * (P.dof_max - P.dof_min) / 2
 )
-
-
-def with_fields(platform, **changes):
-    fields = {f.name: getattr(platform, f.name) for f in dataclasses.fields(platform) if f.init}
-    return Platform(**{**fields, **changes})
 
 
 def test_figure5_surge_025_each_cycle_scales_the_previous_value():

@@ -3,10 +3,10 @@
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -16,7 +16,6 @@ from nvmp.core.limits import check_leg_lengths, dof_violations
 from nvmp.core.scaling import scale
 from nvmp.formats.platform_file import dumps_platform, loads_platform
 
-ROOT = Path(__file__).resolve().parents[2]
 P = default_platform()
 DEG = math.pi / 180
 

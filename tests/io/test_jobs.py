@@ -9,7 +9,6 @@ import time
 import numpy as np
 import pytest
 
-from nvmp import default_platform
 from nvmp.io.jobs import PER_TAB, QUEUED_PER_WORKER, BusyError, JobPool
 from nvmp.sim.telemetry import WIDTH
 from nvmp.web.charts import chart_specs, render_png, window_csv
@@ -35,10 +34,9 @@ def run(pool, owner, fn, *args, timeout=60.0):
     return out["result"], out["error"]
 
 
-def test_a_job_runs_in_another_process_and_gives_what_it_would_give_here(pool):
+def test_a_job_runs_in_another_process_and_gives_what_it_would_give_here(pool, platform):
     pid, error = run(pool, "tab", os.getpid)
     assert error is None and pid != os.getpid()
-    platform = default_platform()
     spec = chart_specs(platform)["dofs"]
     t, rows = np.arange(120) / 60, np.random.default_rng(1).normal(size=(120, WIDTH)).astype(np.float32)
     png, error = run(pool, "tab", render_png, spec, t, rows)

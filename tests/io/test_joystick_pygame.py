@@ -196,17 +196,16 @@ def test_sdl_init_failure_is_joystick_unavailable():
     assert issubclass(JoystickUnavailable, RuntimeError)
 
 
-def test_end_to_end_virtual_device_drives_a_platform_through_plug_unplug_replug(backend):
+def test_end_to_end_virtual_device_drives_a_platform_through_plug_unplug_replug(backend, platform):
     """SDL virtual joystick -> pygame backend -> joystick service -> session -> 60 Hz simulation."""
     import numpy as np
 
     from nvmp.core.dofs import PITCH, ROLL
-    from nvmp.formats.platform_file import default_platform
     from nvmp.io.joystick import JoystickService
     from nvmp.sim.session import JOYSTICK_HOLD_S, Phase, Session
     from nvmp.sim.simulation import Simulation
 
-    p = default_platform()
+    p = platform
     service = JoystickService(lambda: backend)  # polled by hand: every SDL call on this thread
     service.open()
     sim = Simulation(p)

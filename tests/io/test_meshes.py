@@ -1,6 +1,5 @@
 """The 3D model: leg dimensions, parts in the right frames, GLB files and the mesh cache."""
 
-import dataclasses
 import io
 import json
 import shutil
@@ -9,20 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import ROOT, with_fields
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nvmp import Platform, default_platform
+from nvmp import default_platform
 from nvmp.io import meshes as nm
 
-ROOT = Path(__file__).resolve().parents[2]
 P = default_platform()
 FACE_BUDGET = 20_000
-
-
-def with_fields(platform, **changes):
-    fields = {f.name: getattr(platform, f.name) for f in dataclasses.fields(platform) if f.init}
-    return Platform(**{**fields, **changes})
 
 
 def scaled(platform, k, name=None):
@@ -240,8 +234,8 @@ def test_slug():
     assert nm.slug("***") == "platform"
 
 
-def test_fingerprint_follows_the_geometry():
-    assert nm.fingerprint(P) == nm.fingerprint(default_platform())
+def test_fingerprint_follows_the_geometry(platform):
+    assert nm.fingerprint(P) == nm.fingerprint(platform)  # two loads of the default
     assert nm.fingerprint(with_fields(P, name="renamed")) == nm.fingerprint(P)
     for changed in (
         BIG,

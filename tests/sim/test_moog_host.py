@@ -427,9 +427,9 @@ def test_the_gate_brakes_at_the_legs_on_wide_legal_targets(segments):
     assert_within_limits(poses)
 
 
-def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused():
+def test_a_pose_on_a_limit_is_taken_just_inside_the_margin_not_refused(platform):
     """A slider at its maximum, or a scaled pose exactly on a leg limit, must not freeze the base."""
-    p = default_platform()
+    p = platform
     gate = SafetyGate(p, 1 / 60)
     on_limit = p.neutral.copy()
     on_limit[0] = p.dof_max[0]

@@ -1,8 +1,8 @@
 """Browser tests, as a trainee would: the real server, headless Chromium, keys, sliders, clicks.
 
 The server runs in this process (so the tests can read each session's state); Chromium is
-Debian's (/usr/bin/chromium), driven by Playwright. A missing Chromium FAILS these tests: the
-README's test command installs it.
+Debian's (/usr/bin/chromium), driven by Playwright (the `browser` and `page` fixtures of
+tests/conftest.py). A missing Chromium FAILS these tests: the README's test command installs it.
 """
 
 import io
@@ -12,27 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, wait_for
+from conftest import new_page, new_view, record_calls, running_app, session_ids, start_app, wait_for
 from PIL import Image
 
-from nvmp import default_platform
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE
 from nvmp.formats.joystick_device import ScriptedBackend
 from nvmp.io.network import THROTTLE_FIRST_S
 from nvmp.sim.session import DEFAULT_STEP_RAD, Phase
 from nvmp.web.scene import BACKGROUND_BLUE, BACKGROUND_DANGER
-from nvmp.web.server import App, ServeError
+from nvmp.web.server import ServeError
 
-CHROMIUM = Path(os.environ.get("NVMP_CHROMIUM", "/usr/bin/chromium"))
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 # Screenshots the tests take are kept here for a human to look at (not in the repository).
 SHOTS = Path(os.environ.get("NVMP_SCREENSHOTS", "/tmp/nvmp-screenshots"))
 # The server's joystick backend: scripted, so tests plug, move and unplug devices
@@ -43,35 +32,19 @@ JOYSTICKS = ScriptedBackend()
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     recordings = tmp_path_factory.mktemp("recordings")
-    server = App(
-        default_platform(), "127.0.0.1", free_port(), verbose=False, recordings=recordings, joystick=lambda: JOYSTICKS
-    )
-    yield server
-    server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-        yield b
-        b.close()
+    with running_app(recordings=recordings, joystick=lambda: JOYSTICKS) as server:
+        yield server
 
 
 class Trainee:
-    """One browser tab and the server-side session it got."""
+    """One browser tab (`page`, closed by `close`) and the server-side session it got."""
 
-    def __init__(self, app, browser):
+    def __init__(self, app, page):
         self.app = app
-        before = {v.session.id for v in app.views}
-        self.page = browser.new_page(viewport={"width": 1280, "height": 800})
+        before = session_ids(app)
+        self.page = page
         self.page.goto(app.url)
-        view = wait_for(lambda: next((v for v in app.views if v.session.id not in before), None), what="a session")
-        self.session = view.session
+        self.session = new_view(app, before).session
         # The GUI is built and the platform has risen from park to neutral.
         self.page.wait_for_selector("text=Proceed to neutral", timeout=20_000)
         wait_for(lambda: self.session.phase is Phase.NORMAL, what="the platform to rise to neutral")
@@ -163,21 +136,19 @@ class Trainee:
 
 
 @pytest.fixture
-def trainee(app, browser):
-    t = Trainee(app, browser)
-    yield t
-    t.close()
+def trainee(app, page):
+    return Trainee(app, page)  # the page fixture closes the tab
 
 
 def fraction_near(image, rgb, tolerance=40):
     return float((np.abs(image - np.array(rgb)).sum(axis=2) < tolerance).mean())
 
 
-def test_page_shows_the_platform_on_the_default_blue(trainee):
+def test_page_shows_the_platform_on_the_default_blue(trainee, platform):
     trainee.settle()
     image = trainee.wait_for_background(BACKGROUND_BLUE, "neutral.png")
     assert fraction_near(image, BACKGROUND_BLUE) > 0.3
-    np.testing.assert_allclose(trainee.session.last.dofs, default_platform().neutral, atol=1e-9)
+    np.testing.assert_allclose(trainee.session.last.dofs, platform.neutral, atol=1e-9)
     # The share button (a public tunnel on any tab's request) is hidden.
     assert trainee.page.locator("text=Share").count() == 0
 
@@ -195,7 +166,7 @@ def test_hotkeys_step_pitch_and_shift_steps_back(trainee):
     wait_for(lambda: trainee.slider_input("pitch (rad)").input_value() in ("0", "0.000"), 5, "the pitch slider")
 
 
-def test_slider_value_moves_the_platform_and_a_violation_turns_the_background_red(trainee):
+def test_slider_value_moves_the_platform_and_a_violation_turns_the_background_red(trainee, platform):
     trainee.settle()
     box = trainee.slider_input("surge (m)")
     box.fill("0.25")
@@ -203,7 +174,7 @@ def test_slider_value_moves_the_platform_and_a_violation_turns_the_background_re
     wait_for(lambda: trainee.session.target[SURGE] == pytest.approx(0.25), 5, "the surge input")
     trainee.settle()
     report = trainee.session.last
-    assert report.violated and report.danger and default_platform().is_legal(report.dofs)
+    assert report.violated and report.danger and platform.is_legal(report.dofs)
     assert 0.18 < report.dofs[SURGE] < 0.2  # scaled down from 0.25 by the heuristic
     image = trainee.wait_for_background(BACKGROUND_DANGER, "violation.png")
     assert fraction_near(image, BACKGROUND_DANGER) > 0.3 and fraction_near(image, BACKGROUND_BLUE) < 0.05
@@ -241,7 +212,7 @@ def test_help_lists_the_hotkeys(trainee):
 
 
 def test_two_tabs_are_independent(app, browser):
-    a, b = Trainee(app, browser), Trainee(app, browser)
+    a, b = Trainee(app, new_page(browser)), Trainee(app, new_page(browser))
     try:
         a.settle()
         b.settle()
@@ -254,32 +225,32 @@ def test_two_tabs_are_independent(app, browser):
     finally:
         a.close()
         b.close()
-    wait_for(lambda: a.session.id not in {v.session.id for v in app.views}, 10, "closed tabs to free their sessions")
+    wait_for(lambda: a.session.id not in session_ids(app), 10, "closed tabs to free their sessions")
 
 
 def test_busy_port_is_an_error(app):
     with pytest.raises(ServeError, match="cannot listen"):
-        App(default_platform(), "127.0.0.1", app.port, verbose=False, joystick=None)
+        start_app(port=app.port)
 
 
 def test_share_requests_are_refused_server_side(app):
     assert app.server.request_share_url() is None
 
 
-def ride_csv(tmp_path, name="wiggle", seconds=3.0):
+def ride_csv(platform, tmp_path, name="wiggle", seconds=3.0):
     from nvmp.formats.ride import Ride, encode_csv
 
     t = np.arange(0, seconds, 1 / 60)
-    dofs = np.tile(default_platform().neutral, (len(t), 1))
+    dofs = np.tile(platform.neutral, (len(t), 1))
     dofs[:, 0] = 0.15 * np.sin(2 * np.pi * t / seconds)
     path = tmp_path / f"{name}.csv"
     path.write_text(encode_csv(Ride(dofs, 60.0, name)))
     return path
 
 
-def test_upload_play_record_and_download_a_ride(trainee, tmp_path):
+def test_upload_play_record_and_download_a_ride(trainee, platform, tmp_path):
     trainee.settle()
-    trainee.page.set_input_files("input[type=file]", str(ride_csv(tmp_path)))
+    trainee.page.set_input_files("input[type=file]", str(ride_csv(platform, tmp_path)))
     s = trainee.session
     wait_for(lambda: s.playback is not None and s.playback.title == "wiggle", 15, "the upload")
     assert s.machine_state == "ride file" and not s.playback.playing
@@ -321,8 +292,8 @@ def test_bad_uploads_get_one_clear_message(trainee, tmp_path):
     assert trainee.session.sim_time > before
 
 
-def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neutral(trainee):
-    p = default_platform()
+def test_joystick_plugged_in_drives_the_platform_and_unplugged_it_returns_to_neutral(trainee, platform):
+    p = platform
     trainee.settle()
     trainee.page.get_by_text("Joystick", exact=True).click()  # open the folder
     trainee.page.wait_for_selector("text=No joystick found", timeout=10_000)
@@ -413,23 +384,24 @@ def networked(tmp_path_factory):
     from moog_test_peer import FakeBase
 
     fake = FakeBase(engage_packets=5, park_packets=3)
-    server = App(
-        default_platform(), "127.0.0.1", free_port(), verbose=False, joystick=None, charts="off",
-        moog_port=0, net_port=0, engage_delay=0.3, moog_output=fake.address, operator_token="op-secret",
-    )  # fmt: skip
-    # The test's host polls every 50 ms between page actions; with the browser sharing two cores,
-    # a gap beyond the hardware's 0.1 s watchdog would fault the base before it engages.
-    server.moog_base.base.watchdog_s = 1.0
-    yield server, fake
-    server.stop()
-    fake.close()
+    try:
+        with running_app(
+            charts="off", moog_port=0, net_port=0, engage_delay=0.3, moog_output=fake.address,
+            operator_token="op-secret",
+        ) as server:  # fmt: skip
+            # The test's host polls every 50 ms between page actions; with the browser sharing two
+            # cores, a gap beyond the hardware's 0.1 s watchdog would fault the base before it engages.
+            server.moog_base.base.watchdog_s = 1.0
+            yield server, fake
+    finally:
+        fake.close()
 
 
 def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_output(networked, browser):
     from moog_test_peer import ENGAGE, ENGAGED, NEW_POSITION, PARK, PeerHost
 
     app, fake = networked
-    trainee = Trainee(app, browser)
+    trainee = Trainee(app, new_page(browser))
     peer = PeerHost(app.moog_base.endpoint.address)
     try:
         s = trainee.session
@@ -486,14 +458,7 @@ def test_network_folder_follows_the_virtual_base_and_only_the_operator_arms_the_
 
 
 # ---- number boxes (issue 11): applied on Enter or blur, never rewritten while being edited --------
-def record_calls(monkeypatch, obj, name):
-    calls = []
-    original = getattr(obj, name)
-    monkeypatch.setattr(obj, name, lambda *a: (calls.append(a), original(*a))[1])
-    return calls
-
-
-def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeypatch):
+def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, platform, monkeypatch):
     s = trainee.session
     trainee.settle()
     calls = record_calls(monkeypatch, s, "set_dof")
@@ -514,7 +479,7 @@ def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeyp
     # Blur applies too; out of range is clamped to the exact software limit; junk is refused.
     calls.clear()
     trainee.type_number("pitch (rad)", "0.9", finish="blur")
-    limit = float(default_platform().dof_max[PITCH])
+    limit = float(platform.dof_max[PITCH])
     wait_for(lambda: s.target[PITCH] == pytest.approx(limit), 5, "blur to apply the pitch")
     assert calls == [(PITCH, limit)]
     wait_for(
@@ -531,23 +496,18 @@ def test_typing_a_number_applies_it_on_enter_and_nothing_before(trainee, monkeyp
 
 
 @pytest.fixture(scope="module")
-def playing(browser):
+def playing(browser, platform):
     """A server like `nvmp serve --play`: every tab is offered the demo ride, playing on a loop from
     a different moment per tab."""
     from nvmp.formats.ride import read_ride
     from nvmp.web.server import DEMO_RIDE
 
-    platform = default_platform()
-    server = App(
-        platform, "127.0.0.1", free_port(), verbose=False, joystick=None, charts="corner",
-        ride=read_ride(DEMO_RIDE, platform), play=True,
-    )  # fmt: skip
-    yield server
-    server.stop()
+    with running_app(platform, charts="corner", ride=read_ride(DEMO_RIDE, platform), play=True) as server:
+        yield server
 
 
 def test_a_playing_ride_shows_in_the_inputs_and_a_focused_box_is_left_alone(playing, browser, monkeypatch):
-    trainee = Trainee(playing, browser)
+    trainee = Trainee(playing, new_page(browser))
     try:
         s, page = trainee.session, trainee.page
         start = s.playback.time_s
@@ -598,7 +558,7 @@ def test_a_playing_ride_shows_in_the_inputs_and_a_focused_box_is_left_alone(play
 
 
 def test_at_1280x720_the_corner_chart_leaves_the_platform_visible(playing, browser):
-    trainee = Trainee(playing, browser)
+    trainee = Trainee(playing, new_page(browser))
     try:
         page = trainee.page
         heading = page.locator("b", has_text="DOFs: commanded (dashed) and after scaling")

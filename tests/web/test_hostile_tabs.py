@@ -10,30 +10,25 @@ import uuid
 
 import numpy as np
 import pytest
-from conftest import RawTab, free_port, wait_for
+from conftest import RawTab, new_view, record_calls, running_app, session_ids, wait_for
 from websockets.exceptions import ConnectionClosed
 
-from nvmp import default_platform
 from nvmp.core.dofs import ROLL
 from nvmp.formats.ride import read_ride
-from nvmp.web.server import DEMO_RIDE, App
+from nvmp.web.server import DEMO_RIDE
 from nvmp.web.viser_adapter import DELIVER_BURST, DELIVER_RATE, check_internals, handle_uuid
 
 
 @pytest.fixture(scope="module")
-def app():
-    platform = default_platform()
-    ride = read_ride(DEMO_RIDE, platform)
-    server = App(platform, "127.0.0.1", free_port(), verbose=False, joystick=None, ride=ride)
-    yield server
-    server.stop()
+def app(platform):
+    with running_app(platform, ride=read_ride(DEMO_RIDE, platform)) as server:
+        yield server
 
 
 def connect(app, decode=True):
-    before = {v.session.id for v in app.views}
+    before = session_ids(app)
     tab = RawTab(app.port, decode=decode)
-    view = wait_for(lambda: next((v for v in app.views if v.session.id not in before), None), what="the tab's session")
-    return tab, view
+    return tab, new_view(app, before, "the tab's session")
 
 
 def rss_mb() -> float:
@@ -51,16 +46,14 @@ def test_viser_internals_nvmp_relies_on_are_there():
 def test_a_slider_flood_is_coalesced_and_the_latest_value_wins(app, monkeypatch):
     tab, view = connect(app)
     try:
-        calls = []
-        set_dof = view.session.set_dof
-        monkeypatch.setattr(view.session, "set_dof", lambda dof, value: (calls.append(value), set_dof(dof, value)))
+        calls = record_calls(monkeypatch, view.session, "set_dof")  # (dof, value) each
         slider = handle_uuid(view.panel.sliders[ROLL])
         values = np.linspace(-0.2, 0.2, 5000)
         start = time.monotonic()
         for v in values:
             tab.send({"type": "GuiUpdateMessage", "uuid": slider, "updates": {"value": float(v)}})
         last = float(values[-1])
-        wait_for(lambda: calls and calls[-1] == pytest.approx(last), what="the last value to arrive")
+        wait_for(lambda: calls and calls[-1][1] == pytest.approx(last), what="the last value to arrive")
         elapsed = time.monotonic() - start
         time.sleep(0.3)
         # Without the limits every one of the 5,000 reached the callback pool.

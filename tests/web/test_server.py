@@ -6,12 +6,11 @@ import time
 from collections import Counter
 
 import pytest
-from conftest import RawTab, free_port, wait_for
+from conftest import RawTab, free_port, running_app, start_app, wait_for
 
-from nvmp import default_platform
 from nvmp.cli.cli import main
 from nvmp.web.plot_panel import PlotPanel
-from nvmp.web.server import App, ServeError, TickStats, check_port_free, lan_addresses
+from nvmp.web.server import ServeError, TickStats, check_port_free, lan_addresses
 
 
 def test_busy_port_is_reported_not_silently_moved():
@@ -33,16 +32,13 @@ def test_cli_serve_on_a_busy_port_exits_2(capsys):
 
 def test_loop_runs_at_60_hz_and_writes_stats(tmp_path):
     stats = tmp_path / "stats.json"
-    app = App(default_platform(), "127.0.0.1", free_port(), demo=True, stats_file=stats, verbose=False, joystick=None)
-    try:
+    with running_app(demo=True, stats_file=stats) as app:
         assert app.url == f"http://127.0.0.1:{app.port}"
         time.sleep(2.5)
         data = json.loads(stats.read_text())
         assert data["ticks"] >= 100 and data["sessions"] == 0
         assert 55 < data["rate_hz"] < 65
         assert data["tick_lateness_ms"]["p99"] < 20
-    finally:
-        app.stop()
 
 
 def test_tick_stats_window_is_bounded():
@@ -65,7 +61,7 @@ def test_a_busy_udp_port_for_the_moog_base_is_an_error_and_frees_the_web_port():
         udp = busy.getsockname()[1]
         web = free_port()
         with pytest.raises(ServeError, match="cannot open a network port"):
-            App(default_platform(), "127.0.0.1", web, verbose=False, joystick=None, moog_port=udp)
+            start_app(port=web, moog_port=udp)
     check_port_free("127.0.0.1", web)  # the web server was stopped again
 
 
@@ -73,35 +69,34 @@ def test_charts_are_rationed_across_tabs_each_getting_a_fair_share(monkeypatch):
     """The loop sends at most `per_tick` charts a tick for all tabs together, and the tab served
     first rotates, so with the budget saturated every tab gets the same share."""
     sent: list[tuple[int, int]] = []  # (tick, id of the uPlot handle)
-    app = App(default_platform(), "127.0.0.1", free_port(), demo=True, verbose=False, joystick=None)
-    monkeypatch.setattr(
-        PlotPanel, "_send", staticmethod(lambda handle, data: sent.append((app.stats.ticks, id(handle))))
-    )
-    app.chart_budget.per_tick = 1  # 60 charts/s shared by 12 tabs: 5/s each, below the 10/s cap
-    tabs = []
-    try:
-        for _ in range(12):
-            tabs.append(RawTab(app.port))
-        wait = time.monotonic() + 20
-        while len(app.views) < 12 and time.monotonic() < wait:
-            time.sleep(0.05)
-        assert len(app.views) == 12
-        handles = {id(view.panel.plots.charts["dofs"]): view.session.id for view in app.views}
-        time.sleep(1.0)  # every tab has history and has had its first chart
-        start, first = app.stats.ticks, len(sent)
-        time.sleep(4.0)
-        ticks, window = app.stats.ticks - start, sent[first:]
-        per_tick = Counter(tick for tick, _ in window)
-        assert max(per_tick.values()) == 1  # never two charts in one tick
-        assert len(window) >= 0.9 * ticks  # the budget is used, not wasted
-        per_tab = Counter(handles[h] for _, h in window)
-        assert set(per_tab) == set(handles.values())  # only the tabs' corner charts, all of them
-        share = ticks / 12
-        assert all(0.8 * share <= n <= 1.2 * share for n in per_tab.values()), (share, per_tab)
-    finally:
-        for tab in tabs:
-            tab.close()
-        app.stop()
+    with running_app(demo=True) as app:
+        monkeypatch.setattr(
+            PlotPanel, "_send", staticmethod(lambda handle, data: sent.append((app.stats.ticks, id(handle))))
+        )
+        app.chart_budget.per_tick = 1  # 60 charts/s shared by 12 tabs: 5/s each, below the 10/s cap
+        tabs = []
+        try:
+            for _ in range(12):
+                tabs.append(RawTab(app.port))
+            wait = time.monotonic() + 20
+            while len(app.views) < 12 and time.monotonic() < wait:
+                time.sleep(0.05)
+            assert len(app.views) == 12
+            handles = {id(view.panel.plots.charts["dofs"]): view.session.id for view in app.views}
+            time.sleep(1.0)  # every tab has history and has had its first chart
+            start, first = app.stats.ticks, len(sent)
+            time.sleep(4.0)
+            ticks, window = app.stats.ticks - start, sent[first:]
+            per_tick = Counter(tick for tick, _ in window)
+            assert max(per_tick.values()) == 1  # never two charts in one tick
+            assert len(window) >= 0.9 * ticks  # the budget is used, not wasted
+            per_tab = Counter(handles[h] for _, h in window)
+            assert set(per_tab) == set(handles.values())  # only the tabs' corner charts, all of them
+            share = ticks / 12
+            assert all(0.8 * share <= n <= 1.2 * share for n in per_tab.values()), (share, per_tab)
+        finally:
+            for tab in tabs:
+                tab.close()
 
 
 def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
@@ -110,12 +105,9 @@ def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
     victim.write_text("precious")
     stats = tmp_path / "stats.json"
     (tmp_path / "stats.json.tmp").symlink_to(victim)
-    app = App(default_platform(), "127.0.0.1", free_port(), stats_file=stats, verbose=False, joystick=None)
-    try:
+    with running_app(stats_file=stats):
         wait_for(lambda: stats.exists(), what="the stats file")
         time.sleep(1.2)  # a second write replaces the first
-    finally:
-        app.stop()
     assert victim.read_text() == "precious"
     assert json.loads(stats.read_text())["ticks"] > 0 and not stats.is_symlink()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stats.json", "stats.json.tmp", "victim.txt"]
@@ -123,13 +115,8 @@ def test_the_stats_file_is_never_written_through_a_planted_symlink(tmp_path):
 
 def test_the_virtual_base_s_watchdog_timeout_is_an_option(capsys):
     udp = free_port()
-    app = App(
-        default_platform(), "127.0.0.1", free_port(), verbose=False, joystick=None, moog_port=udp, moog_watchdog=0.5
-    )
-    try:
+    with running_app(moog_port=udp, moog_watchdog=0.5) as app:
         assert app.moog_base.status()["watchdog_s"] == 0.5
-    finally:
-        app.stop()
     for bad in ("0", "-1", "nan", "inf"):
         with pytest.raises(SystemExit) as exit_:
             main(["serve", "--moog-port", str(udp), "--moog-watchdog", bad])

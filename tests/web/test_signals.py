@@ -3,38 +3,21 @@
 from __future__ import annotations
 
 import csv
-import os
 import re
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
-from conftest import RawTab, free_port, wait_for
+from conftest import RawTab, wait_for
 from moog_test_peer import IDLE, NEW_POSITION, PARK, FakeBase
 
-ROOT = Path(__file__).resolve().parents[2]
-NVMP = Path(sys.executable).with_name("nvmp")
 
-
-def serve(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
-    port = free_port()
+@pytest.fixture
+def serve(nvmp_serve, tmp_path):
+    """`serve(*extra)`: `nvmp serve --demo` recording into tmp_path; (process, port)."""
     # The default joystick support is on: SDL used to swallow SIGTERM.
-    cmd = [str(NVMP), "serve", "--port", str(port), "--demo", "--recordings", str(tmp_path), *extra]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
-    wait_for(lambda: _listening(port) or proc.poll() is not None, timeout=60, what="the server to listen")
-    assert proc.poll() is None, proc.communicate()
-    return proc, port
-
-
-def _listening(port: int) -> bool:
-    import socket
-
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
+    return lambda *extra: nvmp_serve("--demo", "--recordings", str(tmp_path), *extra)
 
 
 def stop(proc: subprocess.Popen, signum: int) -> tuple[float, str]:
@@ -50,8 +33,8 @@ def stop(proc: subprocess.Popen, signum: int) -> tuple[float, str]:
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=lambda s: s.name)
-def test_a_signal_completes_every_recording_and_exits_quickly(tmp_path, signum):
-    proc, port = serve(tmp_path)
+def test_a_signal_completes_every_recording_and_exits_quickly(serve, tmp_path, signum):
+    proc, port = serve()
     tab = RawTab(port, decode=True)
     try:
         tab.set("Start recording", True)
@@ -73,11 +56,11 @@ def test_a_signal_completes_every_recording_and_exits_quickly(tmp_path, signum):
 TOKEN = "t0ken-for-tests"
 
 
-def serve_to_a_base(tmp_path: Path) -> tuple[subprocess.Popen, RawTab, FakeBase]:
+def serve_to_a_base(serve) -> tuple[subprocess.Popen, RawTab, FakeBase]:
     """A server whose output goes to a fake base, and one tab (not yet armed)."""
     fake = FakeBase(engage_packets=5, park_packets=3)
     host, udp = fake.address
-    proc, port = serve(tmp_path, "--moog-output", f"{host}:{udp}", "--operator-token", TOKEN)
+    proc, port = serve("--moog-output", f"{host}:{udp}", "--operator-token", TOKEN)
     return proc, RawTab(port, decode=True), fake
 
 
@@ -88,8 +71,8 @@ def arm_and_stream(tab: RawTab, fake: FakeBase) -> None:
     wait_for(lambda: sum(w == NEW_POSITION for w, _ in fake.received()) >= 30, what="the base to stream")
 
 
-def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
-    proc, tab, fake = serve_to_a_base(tmp_path)
+def test_sigterm_parks_a_streaming_real_base_before_exiting(serve):
+    proc, tab, fake = serve_to_a_base(serve)
     try:
         arm_and_stream(tab, fake)
         sent = time.perf_counter()
@@ -105,8 +88,8 @@ def test_sigterm_parks_a_streaming_real_base_before_exiting(tmp_path):
     assert seconds < 10
 
 
-def test_a_second_signal_while_shutting_down_still_parks_first_and_completes_the_recording(tmp_path):
-    proc, tab, fake = serve_to_a_base(tmp_path)
+def test_a_second_signal_while_shutting_down_still_parks_first_and_completes_the_recording(serve, tmp_path):
+    proc, tab, fake = serve_to_a_base(serve)
     try:
         tab.set("Start recording", True)
         arm_and_stream(tab, fake)
