@@ -63,6 +63,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nvmp.core.dofs import HEAVE, PITCH, ROLL, SURGE, SWAY, YAW
+from nvmp.core.limits import clamp_dofs
 
 if TYPE_CHECKING:
     from nvmp.core.platform import Platform
@@ -95,14 +96,14 @@ def soft_limit(platform: Platform, dofs: np.ndarray, knee: float = KNEE) -> np.n
     """Saturate DOFs (..., 6) smoothly toward the software limits: identity until `knee` of the room
     from neutral to a limit is left, then tanh-shaped (continuous slope), never beyond the limit."""
     lo, hi = platform.dof_min, platform.dof_max
-    mid = np.clip(platform.neutral, lo, hi)
+    mid = clamp_dofs(platform, platform.neutral)
     k_hi = np.maximum(knee * (hi - mid), 1e-12)
     k_lo = np.maximum(knee * (mid - lo), 1e-12)
     a, b = hi - k_hi, lo + k_lo
     x = np.asarray(dofs, dtype=np.float64)
     x = np.where(x > a, a + k_hi * np.tanh((x - a) / k_hi), x)
     x = np.where(x < b, b - k_lo * np.tanh((b - x) / k_lo), x)
-    return np.clip(x, lo, hi)  # only guards against rounding
+    return clamp_dofs(platform, x)  # only guards against rounding
 
 
 # ---- building blocks ---------------------------------------------------------------------------

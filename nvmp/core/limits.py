@@ -76,8 +76,9 @@ def check_pose(platform: PlatformModel, dofs: np.ndarray) -> LegLimitReport:
     return check_leg_lengths(platform, leg_lengths(platform, dofs))
 
 
-def clamp_dofs(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
-    """Clamp each DOF to the platform's software excursion limits; NaN becomes neutral.
+def clamp_dofs(platform: PlatformModel, dofs: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Clamp each DOF to the platform's software excursion limits (shrunk by `margin` on each
+    side, in the DOF's own unit); NaN becomes neutral. The one clamp of a DOF vector in NVMP.
 
     This is the paper's first step before DOF scaling. A NaN (a broken input) cannot be clamped
     to anything meaningful, so it is replaced by that DOF's neutral value rather than passed on.
@@ -90,8 +91,11 @@ def clamp_dofs(platform: PlatformModel, dofs: np.ndarray) -> np.ndarray:
     if total != total:
         dofs = np.where(np.isnan(dofs), platform.neutral, dofs)
     # maximum/minimum directly: np.clip's wrapper costs more than the work on one pose.
-    out = np.maximum(dofs, platform.dof_min)
-    return np.minimum(out, platform.dof_max, out=out)
+    lo, hi = platform.dof_min, platform.dof_max
+    if margin:
+        lo, hi = lo + margin, hi - margin
+    out = np.maximum(dofs, lo)
+    return np.minimum(out, hi, out=out)
 
 
 def dof_violations(platform: PlatformModel, dofs: np.ndarray) -> list[str]:

@@ -62,7 +62,7 @@ from __future__ import annotations
 import numpy as np
 
 from nvmp.core.dofs import HEAVE, as_dofs
-from nvmp.core.limits import leg_bounds
+from nvmp.core.limits import clamp_dofs, leg_bounds
 from nvmp.core.motion import limit_step
 from nvmp.core.platform import Platform
 from nvmp.formats import moog_interface as mi
@@ -158,7 +158,7 @@ class SafetyGate:
             # Legal, but inside the margin band (a slider at its limit, a scaled pose on a leg's
             # limit): take the nearest point that keeps the margin, not a frozen base.
             p = self.platform
-            pose = np.clip(pose, p.dof_min + GATE_MARGIN, p.dof_max - GATE_MARGIN)
+            pose = clamp_dofs(p, pose, margin=GATE_MARGIN)
             if not self.legal(pose):
                 s = np.linspace(1.0, 0.0, 65)[:, None]
                 candidates = self.target + s * (pose - self.target)  # the target is legal with the margin
