@@ -224,7 +224,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     results = [baseline(args.tabs)]
-    for way in args.ways.split(","):
+    ways = args.ways.split(",")
+    try:
+        import zmq  # noqa: F401  (not an NVMP dependency yet: `pip install pyzmq` for these ways)
+    except ImportError:
+        print("pyzmq is not installed: the ZeroMQ ways are skipped (pip install pyzmq)", file=sys.stderr)
+        ways = [w for w in ways if not w.startswith("zmq")]
+    for way in ways:
         print(f"{way} ...", file=sys.stderr)
         results.append(run_way(way, args.tabs, args.workers, args.seconds))
     if args.json:
