@@ -235,6 +235,20 @@ class Session:
                 self.settings.method = method
             self.settings.scaling = bool(on)
 
+    def set_setting(self, name: str, value: bool | float) -> None:
+        """Colour coding (bool) or a hotkey step size (step_m, step_rad: a positive finite number)."""
+        if name == "color_coding":
+            with self.lock:
+                self.settings.color_coding = bool(value)
+            return
+        if name not in ("step_m", "step_rad"):
+            raise ValueError(f"unknown setting {name!r}")
+        value = float(value)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, not {value!r}")
+        with self.lock:
+            setattr(self.settings, name, value)
+
     # ---- joystick ------------------------------------------------------------------------------
     def attach_joystick(self, device: DeviceInfo, mapping: Mapping) -> None:
         """This platform follows `device` from now on, starting from where it is (no jump)."""

@@ -394,7 +394,7 @@ class TraineePanel:
             self.coding = gui.add_checkbox("Colour coding", session.settings.color_coding)
             self.scaling.on_update(lambda e: session.set_scaling(self.scaling.value))
             self.method.on_update(lambda e: session.set_scaling(session.settings.scaling, self.method.value))
-            self.coding.on_update(lambda e: setattr(session, "color_coding", bool(self.coding.value)))
+            self.coding.on_update(lambda e: session.set_setting("color_coding", bool(self.coding.value)))
 
         with gui.add_folder("Display"):
             self.toggles = {}
@@ -461,7 +461,7 @@ class TraineePanel:
     def _set_step(self, name: str, handle: viser.GuiNumberHandle, lo: float, hi: float) -> None:
         value = self._number(handle, lo, hi)
         if value is not None:
-            setattr(self.session, name, value)
+            self.session.set_setting(name, value)
 
     def _refused(self, label: str, value: object, lo: float, hi: float) -> None:
         self._notify("Value refused", f"{label}: {value!r} is not a number from {lo:g} to {hi:g}")

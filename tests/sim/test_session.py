@@ -379,3 +379,14 @@ def test_a_fault_while_rising_never_lifts_heave_in_one_frame(reset):
     assert steps.max() <= P.velocity_max[HEAVE] * DT * 1.0001  # never faster than the limit
     assert s.phase is Phase.NORMAL and s.pose[HEAVE] == pytest.approx(P.neutral[HEAVE])
     assert sim.faults == 1
+
+
+def test_set_setting_checks_its_values(platform):
+    s = Session(platform)
+    s.set_setting("step_m", 0.01)
+    s.set_setting("color_coding", False)
+    assert s.settings.step_m == 0.01 and not s.settings.color_coding
+    for name, bad in (("step_m", float("nan")), ("step_rad", -1.0), ("step_rad", 0.0), ("speed", 1.0)):
+        with pytest.raises(ValueError):
+            s.set_setting(name, bad)
+    assert s.settings.step_rad == pytest.approx(0.05)

@@ -81,6 +81,23 @@ def test_nan_and_junk_in_number_boxes_are_refused_with_a_notice(app):
         tab.close()
 
 
+def test_colour_coding_and_step_boxes_change_the_session_s_settings(app):
+    # Both once set an attribute on the Session that nothing read (the settings live in
+    # session.settings): the checkbox and the step boxes did nothing.
+    tab, view = connect(app)
+    try:
+        panel, settings = view.panel, view.session.settings
+        assert settings.color_coding and settings.step_m == pytest.approx(0.05)
+        tab.send({"type": "GuiUpdateMessage", "uuid": handle_uuid(panel.coding), "updates": {"value": False}})
+        tab.send({"type": "GuiUpdateMessage", "uuid": handle_uuid(panel.step_m), "updates": {"value": 0.02}})
+        tab.send({"type": "GuiUpdateMessage", "uuid": handle_uuid(panel.step_rad), "updates": {"value": 0.1}})
+        wait_for(lambda: not settings.color_coding and settings.step_rad == pytest.approx(0.1), what="the settings")
+        assert settings.step_m == pytest.approx(0.02)
+        assert not view.session.__dict__.keys() & {"color_coding", "step_m", "step_rad"}
+    finally:
+        tab.close()
+
+
 def start_upload(tab, view, size, parts, name="lie.csv"):
     transfer = str(uuid.uuid4())
     tab.send(
