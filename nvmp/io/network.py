@@ -477,6 +477,37 @@ class NetworkRoles:
     ) -> None:
         self.moog_base, self.frames, self.output = moog_base, frames, output
 
+    @classmethod
+    def open(
+        cls,
+        platform: Platform,
+        net_host: str = "127.0.0.1",
+        moog_port: int | None = None,
+        moog_revision: str = "E11",
+        engage_delay: float = ENGAGE_DELAY,
+        moog_watchdog: float = WATCHDOG_S,
+        net_port: int | None = None,
+        moog_output: tuple[str, int] | None = None,
+        operator_token: str | None = None,
+    ) -> NetworkRoles:
+        """Each role only with its option; listeners bind net_host. OSError: a port could not be
+        opened (the roles opened so far are closed again)."""
+        roles = cls()
+        try:
+            if moog_port is not None:
+                roles.moog_base = MoogBaseService(
+                    platform, net_host, moog_port, revision=moog_revision, engage_delay=engage_delay,
+                    watchdog_s=moog_watchdog,
+                )  # fmt: skip
+            if net_port is not None:
+                roles.frames = FrameInputService(platform, net_host, net_port)
+            if moog_output is not None:
+                roles.output = MoogOutput(platform, *moog_output, revision=moog_revision, token=operator_token)
+        except OSError:
+            roles.close()
+            raise
+        return roles
+
     @property
     def sources(self) -> list[MoogBaseService | FrameInputService]:
         return [s for s in (self.moog_base, self.frames) if s is not None]

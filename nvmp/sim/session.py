@@ -391,3 +391,23 @@ class Session:
                 self.source = self._hold_here()
             self.history = History(seconds=1.0)  # a tick under way may still append a row
             self.stick = JoystickSource(self.platform, self.platform.neutral)
+
+
+def tab_session(
+    platform: Platform, ride: object = None, play: bool = False, demo: bool = False, session_id: int | None = None
+) -> Session:
+    """A new tab's session: offered the server's ride (`ride`, a nvmp.formats.ride.Ride; its frames
+    are shared, read-only), playing on a loop at a different point in each tab with `play`; or
+    in the demo machine state with `demo`, every tab's demo motion different."""
+    session = Session(platform) if session_id is None else Session(platform, id=session_id)
+    if ride is not None:
+        playback = Playback(ride.dofs, rate_hz=ride.rate_hz, title=ride.title, loop=play)
+        if play:
+            playback.seek((37.0 * session.id) % max(playback.duration_s, 1.0))
+            session.load_ride(playback, play=True)
+        else:
+            session.playback = playback
+    if demo:
+        session.demo_phase = 37.0 * session.id  # every trainee's demo differs
+        session.set_machine_state("demo")
+    return session

@@ -9,23 +9,21 @@ the GIL with it: when the tick keeps a core busy, delivery collapses (viser-note
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import gc
 import json
 import os
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import viser
 
 from nvmp.core.platform import Platform
+from nvmp.core.scene_pose import ScenePose
 from nvmp.formats.joystick_device import DeviceInfo, JoystickBackend
 from nvmp.formats.ride import Ride
 from nvmp.io import ports
@@ -34,24 +32,21 @@ from nvmp.io.heap import give_back_memory, keep_large_blocks_separate
 from nvmp.io.jobs import JobPool
 from nvmp.io.joystick import JoystickService, pygame_backend
 from nvmp.io.meshes import MESH_ROOT, load_or_build, slug
-from nvmp.io.network import FrameInputService, MoogBaseService, MoogOutput, NetworkRoles
+from nvmp.io.network import NetworkRoles
 from nvmp.io.ports import lan_addresses
+from nvmp.io.signals import SHUTDOWN_SIGNALS, Shutdown, ShutdownSignals  # noqa: F401 - tests
 from nvmp.sim.moog_base import ENGAGE_DELAY, WATCHDOG_S
-from nvmp.sim.playback import Playback
-from nvmp.sim.session import Session
+from nvmp.sim.session import FrameReport, Session, tab_session
 from nvmp.sim.simulation import Simulation
+from nvmp.sim.tick_loop import STATS_WINDOW, TickStats, print_summary, run_at  # noqa: F401 - STATS_WINDOW: tests
 from nvmp.web.gui import CAMERA_HOME, TraineePanel
 from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.scene import PlatformScene
 from nvmp.web.viser_adapter import FrameSender, connection_done, install_inbound_limits, message_buffer
 
 RATE_HZ = 60.0
-STATS_WINDOW = 600  # ticks (10 s at 60 Hz): bounded, so memory never grows with uptime
 RIDES_ROOT = Path(__file__).resolve().parents[2] / "rides"  # the repository's rides/
 DEMO_RIDE = RIDES_ROOT / "daytona.ride"  # the ride every tab is offered (a race car is fun to watch)
-# The signals that end a server. Each takes the Ctrl+C path (park, complete recordings, exit):
-# by default SIGTERM and SIGHUP would kill the process with a real base still streaming.
-SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 # How long shutting down waits for an engaged motion base to park: the PARK goes out at once; the
 # base then settles by itself. Short enough that a service manager's stop never has to kill us.
 EXIT_PARK_WAIT_S = 6.0
@@ -76,41 +71,6 @@ class View:
     scene: PlatformScene
     panel: TraineePanel
     buffer: object  # the client's outgoing viser message buffer (see FrameSender)
-
-
-class TickStats:
-    """Rolling figures of the simulation loop over the last STATS_WINDOW ticks."""
-
-    def __init__(self) -> None:
-        self.ticks = 0
-        self.lateness = collections.deque(maxlen=STATS_WINDOW)
-        self.work = collections.deque(maxlen=STATS_WINDOW)
-        self.starts = collections.deque(maxlen=STATS_WINDOW)
-        self.sessions = 0
-
-    def record(self, start: float, lateness: float, work: float, sessions: int) -> None:
-        self.ticks += 1
-        self.starts.append(start)
-        self.lateness.append(lateness)
-        self.work.append(work)
-        self.sessions = sessions
-
-    def summary(self) -> dict:
-        if len(self.starts) < 2:
-            return {"ticks": self.ticks, "sessions": self.sessions, "rate_hz": 0.0}
-        late = np.array(self.lateness) * 1e3
-        work = np.array(self.work) * 1e3
-        span = self.starts[-1] - self.starts[0]
-        return {
-            "ticks": self.ticks,
-            "sessions": self.sessions,
-            "rate_hz": (len(self.starts) - 1) / span if span > 0 else 0.0,
-            "lateness_ms_p50": float(np.percentile(late, 50)),
-            "lateness_ms_p99": float(np.percentile(late, 99)),
-            "lateness_ms_max": float(late.max()),
-            "work_ms_p50": float(np.percentile(work, 50)),
-            "work_ms_p99": float(np.percentile(work, 99)),
-        }
 
 
 class App:
@@ -156,7 +116,7 @@ class App:
         self._views_lock = threading.Lock()
         self._stop = threading.Event()
         self._sender = FrameSender()
-        self._started = time.perf_counter()
+        self._started = self._last_print = time.perf_counter()
         keep_large_blocks_separate()  # a closed tab's big ride goes back to the system when freed
         self.jobs = JobPool()  # PNG/CSV exports and ride decoding, off this process's GIL
         install_inbound_limits()  # one tab's message flood slows that tab alone
@@ -180,23 +140,12 @@ class App:
         gc.collect()
         gc.freeze()
         # Network roles (nvmp/io/network.py): each only with its option; listeners bind net_host.
-        self.network = NetworkRoles()
         try:
-            if moog_port is not None:
-                self.network.moog_base = MoogBaseService(
-                    platform,
-                    net_host,
-                    moog_port,
-                    revision=moog_revision,
-                    engage_delay=engage_delay,
-                    watchdog_s=moog_watchdog,
-                )
-            if net_port is not None:
-                self.network.frames = FrameInputService(platform, net_host, net_port)
-            if moog_output is not None:
-                self.network.output = MoogOutput(platform, *moog_output, revision=moog_revision, token=operator_token)
+            self.network = NetworkRoles.open(
+                platform, net_host, moog_port, moog_revision, engage_delay, moog_watchdog, net_port, moog_output,
+                operator_token,
+            )  # fmt: skip
         except OSError as exc:
-            self.network.close()
             self.server.stop()
             raise ServeError(f"cannot open a network port: {exc.strerror or exc}") from exc
         self.moog_base, self.frames, self.output = self.network.moog_base, self.network.frames, self.network.output
@@ -221,19 +170,7 @@ class App:
 
     # ---- sessions --------------------------------------------------------------------------
     def _connect(self, client: viser.ClientHandle) -> None:
-        session = Session(self.platform)
-        if self.ride is not None:
-            # Every tab is offered the ride (the frames are shared, read-only); with --play it
-            # starts playing on a loop, at a different point in each tab.
-            playback = Playback(self.ride.dofs, rate_hz=self.ride.rate_hz, title=self.ride.title, loop=self.play)
-            if self.play:
-                playback.seek((37.0 * session.id) % max(playback.duration_s, 1.0))
-                session.load_ride(playback, play=True)
-            else:
-                session.playback = playback
-        if self.demo:
-            session.demo_phase = 37.0 * session.id  # every trainee's demo differs
-            session.set_machine_state("demo")
+        session = tab_session(self.platform, self.ride, self.play, self.demo)
         scene = PlatformScene(client, self.platform, self.parts)
         panel = TraineePanel(
             client, session, scene, lambda: self._summary, self.recordings, self.joystick,
@@ -294,38 +231,14 @@ class App:
 
     # ---- the loop --------------------------------------------------------------------------
     def _run(self) -> None:
-        period = 1.0 / RATE_HZ
-        deadline = time.perf_counter()
-        last_stats = last_print = deadline
-        while not self._stop.is_set():
-            now = time.perf_counter()
-            if now < deadline:
-                self._stop.wait(deadline - now)
-                continue
-            start = time.perf_counter()
-            try:
-                sessions = self._tick(start)
-            except Exception as exc:  # one bad frame must never stop the simulator
-                print(f"nvmp: frame failed: {exc!r}", file=sys.stderr)
-                sessions = len(self.simulation.sessions)
-            end = time.perf_counter()
-            self.stats.record(start, start - deadline, end - start, sessions)
-            deadline += period
-            if end - deadline > 0.25:  # far behind (machine suspended?): resync, do not burst
-                deadline = end
-            if end - last_stats >= 1.0:
-                last_stats = end
-                self._summary = self.stats.summary()
-                self._write_stats()
-            if self.verbose and end - last_print >= 10.0 and self._summary.get("sessions"):
-                last_print = end
-                s = self._summary
-                print(
-                    f"nvmp: {s['sessions']} trainee(s), {s['rate_hz']:.1f} Hz, frame work p50 "
-                    f"{s.get('work_ms_p50', 0):.2f} ms p99 {s.get('work_ms_p99', 0):.2f} ms, "
-                    f"tick lateness p99 {s.get('lateness_ms_p99', 0):.2f} ms",
-                    flush=True,
-                )
+        run_at(RATE_HZ, self._stop, self._tick, self.stats, self._every_second, lambda: len(self.simulation.sessions))
+
+    def _every_second(self, end: float) -> None:
+        self._summary = self.stats.summary()
+        self._write_stats()
+        if self.verbose and end - self._last_print >= 10.0 and self._summary.get("sessions"):
+            self._last_print = end
+            print_summary(self._summary)
 
     def _tick(self, now: float) -> int:
         self.network.before_step()
@@ -335,37 +248,9 @@ class App:
             return 0
         with self._views_lock:
             views = dict(self._views)
-        t = result.scene
-        sender = self._sender
         self.chart_budget.new_tick()
-        n = len(result.sessions)
-        first = self.stats.ticks % n  # who refreshes first rotates: the chart budget is shared fairly
-        for i in [*range(first, n), *range(first)]:
-            session, report = result.sessions[i], result.reports[i]
-            view = views.get(session.id)
-            if view is None or connection_done(view.buffer):
-                # done: the tab closed and viser has not yet called our disconnect; anything
-                # queued now would never be delivered (and viser warns about it).
-                continue
-            sender.begin(view.buffer)
-            try:
-                view.scene.update(
-                    t.frame_position[i],
-                    t.frame_wxyz[i],
-                    t.leg_positions[i],
-                    t.leg_wxyzs[i],
-                    report.out_of_range if session.settings.color_coding else None,
-                    report.danger,
-                    report.moved,
-                )
-                view.panel.refresh(report, now)
-            except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
-                print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)
-            finally:
-                sender.end(view.buffer)
-        # Flushed at once rather than when viser's 1/60 s window timer next fires: the two clocks
-        # drift, and ~4 frames/s would otherwise be merged away (viser-notes).
-        sender.send()
+        ids = [session.id for session in result.sessions]
+        push_frames(views, ids, result.scene, result.reports, now, self.stats.ticks, self._sender)
         return len(result.sessions)
 
     def _write_stats(self) -> None:
@@ -411,39 +296,43 @@ class App:
                 self.server.stop()
 
 
-class Shutdown(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error
-    """A signal asked the server to end (BaseException, so no `except Exception` swallows it)."""
-
-
-class ShutdownSignals:
-    """SIGINT, SIGTERM and SIGHUP raise Shutdown in the main thread, except while `held()`:
-    then one is remembered and raised when the held block ends. Starting the server and saving
-    what trainees recorded are held, so a signal (or a second one) cannot leave either half done."""
-
-    def __init__(self) -> None:
-        self._held = False
-        self.pending: int | None = None
-
-    def install(self) -> None:
-        for signum in SHUTDOWN_SIGNALS:
-            signal.signal(signum, self._handle)
-
-    def _handle(self, signum: int, frame: object) -> None:
-        if self._held:
-            self.pending = signum
-            return
-        raise Shutdown(signal.Signals(signum).name)
-
-    @contextlib.contextmanager
-    def held(self) -> Iterator[None]:
-        was, self._held = self._held, True
+def push_frames(
+    views: dict[int, View],
+    ids: list[int],
+    scene: ScenePose,
+    reports: list[FrameReport],
+    now: float,
+    tick: int,
+    sender: FrameSender,
+) -> None:
+    """Queue each tab's frame (its scene, its panel's refresh) and flush them all at once."""
+    n = len(ids)
+    first = tick % n  # who refreshes first rotates: the chart budget is shared fairly
+    for i in [*range(first, n), *range(first)]:
+        view, report = views.get(ids[i]), reports[i]
+        if view is None or connection_done(view.buffer):
+            # done: the tab closed and viser has not yet called our disconnect; anything
+            # queued now would never be delivered (and viser warns about it).
+            continue
+        sender.begin(view.buffer)
         try:
-            yield
+            view.scene.update(
+                scene.frame_position[i],
+                scene.frame_wxyz[i],
+                scene.leg_positions[i],
+                scene.leg_wxyzs[i],
+                report.out_of_range if view.session.settings.color_coding else None,
+                report.danger,
+                report.moved,
+            )
+            view.panel.refresh(report, now)
+        except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
+            print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)
         finally:
-            self._held = was
-            if not was and self.pending is not None:
-                signum, self.pending = self.pending, None
-                raise Shutdown(signal.Signals(signum).name)
+            sender.end(view.buffer)
+    # Flushed at once rather than when viser's 1/60 s window timer next fires: the two clocks
+    # drift, and ~4 frames/s would otherwise be merged away (viser-notes).
+    sender.send()
 
 
 def serve(platform: Platform, host: str, port: int, **options: object) -> int:
