@@ -3,38 +3,62 @@
     python bench/bench_serve.py                       # 30 clients x 30 s against `nvmp serve --demo`
     python bench/bench_serve.py --standin -d 15       # against the built-in stand-in viser server
     python bench/bench_serve.py --clients 10 --json   # results as JSON on stdout (progress on stderr)
+    python bench/bench_serve.py --workers 2 -n 60 --client-procs 2 --no-baseline   # multi-process server
+    python bench/bench_serve.py --curve 10,30,60,100,150 -d 10 --client-procs 3    # load curve, Markdown table
 
 Each phase starts a FRESH server subprocess (default `.venv/bin/nvmp serve --host 127.0.0.1 --port P
---demo --stats-file F`), waits for it to print `http://127.0.0.1:P`, measures its idle CPU and RSS, then
-connects the clients gradually (5 per 0.5 s), waits until every client receives pose frames, lets it
-settle and measures for --duration seconds. A baseline phase with ONE client runs first (--no-baseline
-skips it), so the N-client figures can be compared with the single-client ones of the same run.
+--demo --stats-file F`, plus `--workers N` if --workers is given; without it the flag is not passed at
+all, so the bench also runs against a server that has no such option), waits for it to print
+`http://127.0.0.1:P`, measures its idle CPU and RSS, then connects the clients gradually (5 per 0.5 s),
+waits until every client receives pose frames, lets it settle and measures for --duration seconds. A
+baseline phase with ONE client runs first (--no-baseline skips it), so the N-client figures can be
+compared with the single-client ones of the same run.
 
-All clients run in this one process (asyncio + `websockets`), separate from the server. Per client and
-per websocket frame they only read the 16-byte header, zstd-decompress the msgpack part and decode it
-shallowly with msgspec (message "type" as str; "name" and the keys of "updates" kept as raw msgpack
-bytes); binary buffers (numpy arrays) are never decoded, except once per client per second for the
-"is it moving" check. See bench/viser_wire.py for the wire format.
+--curve N1,N2,... replaces the baseline and main phases by one fresh-server phase per client count
+(each --duration long) and ends with a Markdown table per count: min / median pose frames/s, clients
+>= 57, tick lateness p50 / p99, server CPU in total and per role (core, web workers summed,
+supervisor, jobs), the load clients' CPU, the machine's idle % over the window, messages/s and KiB/s
+per tab (median) and the server's RSS; with --json the rows are under "curve" (the table goes to stderr).
+
+The load clients run in this process by default (asyncio + `websockets`), separate from the server.
+--client-procs K splits them across K worker processes of this same script (client i in worker i % K;
+one JSON line per request on a worker's stdin, one per reply on its stdout; each worker sends its
+clients' window counts back at the end), so the clients themselves do not saturate one core at 100+
+tabs; this process then only coordinates. Per client and per websocket frame they only read the
+16-byte header, zstd-decompress the msgpack part and decode it shallowly with msgspec (message "type"
+as str; "name" and the keys of "updates" kept as raw msgpack bytes); binary buffers (numpy arrays) are
+never decoded, except once per client per second for the "is it moving" check. See bench/viser_wire.py
+for the wire format.
 
 A pose frame is one SceneNodeUpdateMessage for "/legs" whose `updates` has "batched_positions"; if a
 client never sees one, its SetPositionMessage for "/platform" are counted instead (reported as basis).
 
 Reported per phase: per-client pose frames/s (min / p5 / median / max, clients >= 57), the largest gap
 between two pose frames, wire latency (server serialisation -> client decode, perf_counter is the
-system-wide CLOCK_MONOTONIC on Linux so both processes share it), bytes/s, messages/s and websocket
+system-wide CLOCK_MONOTONIC on Linux so all processes share it), bytes/s, messages/s and websocket
 frames/s per client, and messages/s and KiB/s per client by kind: scene (node updates, poses,
 background), gui (every GUI message but a chart's data), chart (a uPlot's data) and other
 (notifications, camera, scripts); a message's bytes are its own binary arrays plus its share (by
 msgpack size) of its frame's header and compressed msgpack, so the kinds add up to the total. GUI
 updates are also counted by the property they set ("value", "content", "data"). Then the server's
 tick lateness / work / rate from its STATS.json (its ~10 s window, read at the end of the
-measurement) and the tick count over the window; server CPU from /proc/<pid>/stat utime+stime
-deltas (100 % = one core, also given as % of all cores); server RSS (VmRSS) before clients and at
-the end, and its peak (VmHWM); this load-client process's own CPU (getrusage), so a reader knows
-how much of the machine the clients took.
+measurement; with --workers the core writes it) and the tick count over the window.
 
-Goal checked (main phase): every client >= 57 pose frames/s, tick lateness p99 < 4 ms, server CPU
-< 60 % (of ONE core; the %-of-machine figure is printed alongside).
+Server CPU and memory cover the whole server process TREE: the serve process and every descendant,
+found by walking the ppid links of /proc/*/stat, re-scanned every second of the window (children start
+after the parent; a process that appears between two scans counts from 0, one that exits loses at most
+its last second). CPU is the utime+stime deltas (100 % = one core, also given as % of all cores), in
+total and by role, the role read from /proc/<pid>/cmdline: `supervisor` (the serve process itself;
+with --workers 0 or today's server, the whole server), `core` and `web` (the argument after `nvmp.cli`
+or the `nvmp` script is `core` / `web`; each web worker also listed on its own), `jobs` (anything else:
+job-pool spawn children, multiprocessing's resource tracker, fork()ed copies). RSS (VmRSS summed over
+the tree) before clients and at the end, its peak (VmHWM summed), PSS summed (shared pages split) and
+RSS by role. The load clients' CPU is that of this process and every client process (100 % = one
+core; the busiest client process is checked: above 85 % the clients may be the bottleneck), and the
+machine's idle % comes from /proc/stat over the window.
+
+Goal checked (main phase; every phase with --curve): every client >= 57 pose frames/s, tick lateness
+p99 < 4 ms, server CPU < 60 % (of ONE core, whole tree; the %-of-machine figure is printed alongside).
 
 `--standin` replaces the server with a tiny viser server defined below (same CLI contract, same
 STATS.json), so the client side can be checked before the real server exists.
@@ -44,11 +68,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import contextlib
 import json
 import os
 import re
-import resource
 import shlex
 import signal
 import socket
@@ -149,53 +173,196 @@ def log(*parts: object) -> None:
 
 
 # ----------------------------------------------------------------------------------------------------
-# /proc helpers for the server process (and any children it spawned)
+# /proc helpers: the server's whole process tree (the serve process and all its descendants)
+
+ROLES = ("supervisor", "core", "web", "jobs")
+CLI_MODULES = ("nvmp.cli", "nvmp.cli.cli", "nvmp")
 
 
-def _proc_tree(pid: int) -> list[int]:
-    pids, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        pids.append(p)
+def _scan_proc() -> dict[int, tuple[int, int, int]]:
+    """Every process on the machine: pid -> (ppid, utime + stime in clock ticks, starttime)."""
+    out = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
         try:
-            for task in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{task}/children") as f:
-                    todo.extend(int(c) for c in f.read().split())
-        except OSError:
-            pass
-    return pids
-
-
-def proc_cpu_seconds(pid: int) -> float:
-    """utime + stime of pid and its descendants, in seconds."""
-    total = 0
-    for p in _proc_tree(pid):
-        try:
-            with open(f"/proc/{p}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-            total += int(fields[11]) + int(fields[12])  # fields 14, 15 of stat(5): utime, stime
+            with open(f"/proc/{name}/stat", "rb") as f:
+                fields = f.read().rsplit(b")", 1)[1].split()
+            # stat(5) fields 4 (ppid), 14 + 15 (utime, stime), 22 (starttime); fields[0] is field 3
+            out[int(name)] = (int(fields[1]), int(fields[11]) + int(fields[12]), int(fields[19]))
         except (OSError, IndexError, ValueError):
             pass
-    return total / CLK_TCK
+    return out
 
 
-def proc_mem_mb(pid: int, key: str = "VmRSS") -> float | None:
-    total, seen = 0, False
-    for p in _proc_tree(pid):
-        try:
-            with open(f"/proc/{p}/status") as f:
-                for line in f:
-                    if line.startswith(key + ":"):
-                        total += int(line.split()[1])
-                        seen = True
-        except OSError:
-            pass
-    return total / 1024 if seen else None
+def proc_argv(pid: int) -> list[str]:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
+    except OSError:
+        return []
 
 
-def self_cpu_seconds() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+def cli_role(argv: list[str]) -> str | None:
+    """The nvmp subcommand in a command line: the argument after `-m nvmp.cli` or after the `nvmp`
+    entry-point script (`serve`, `core`, `web`, ...), or None."""
+    for i, a in enumerate(argv[:-1]):
+        if (a in CLI_MODULES and i > 0 and argv[i - 1] == "-m") or (i > 0 and os.path.basename(a) == "nvmp"):
+            return argv[i + 1]
+    return None
+
+
+class ServerTree:
+    """The server process and its descendants, found by walking the ppid links of /proc/*/stat (re-scanned
+    at each sample: the children start after the parent). Each process is keyed by (pid, starttime), so a
+    reused pid is a new process, and gets a role: `supervisor` (the process we started), `core` / `web`
+    (`nvmp.cli core|web` in its command line), or `jobs` (anything else, e.g. a job pool's spawn
+    children, multiprocessing's resource tracker, or a forked copy with its parent's command line)."""
+
+    def __init__(self, root: int) -> None:
+        self.root = root
+        self.known: dict[tuple[int, int], tuple[str, str]] = {}  # key -> (role, command line)
+
+    def sample(self) -> dict[tuple[int, int], tuple[str, int]]:
+        """key -> (role, CPU clock ticks so far) for every process of the tree now."""
+        procs = _scan_proc()
+        children: dict[int, list[int]] = {}
+        for pid, (ppid, _, _) in procs.items():
+            children.setdefault(ppid, []).append(pid)
+        out = {}
+        todo = [(self.root, None)] if self.root in procs else []
+        while todo:
+            pid, parent_argv = todo.pop()
+            _, ticks, start = procs[pid]
+            key = (pid, start)
+            cached = self.known.get(key)
+            if cached is not None and cached[0] != "jobs":  # exec'd roles are final; `jobs` may still exec
+                role, argv = cached[0], None
+            else:
+                argv = proc_argv(pid)
+                if pid == self.root:
+                    role = "supervisor"
+                elif argv and argv == parent_argv:  # fork()ed, not exec'd: a helper of its parent
+                    role = "jobs"
+                else:
+                    role = cli_role(argv) or "jobs"
+                    role = role if role in ("core", "web") else "jobs"
+                self.known[key] = (role, shlex.join(argv)[:160])
+            out[key] = (role, ticks)
+            if children.get(pid):
+                if argv is None:
+                    argv = proc_argv(pid)
+                todo.extend((c, argv) for c in children[pid])
+        return out
+
+
+class TreeCpu:
+    """CPU of a process tree over a window, from successive samples: a process that appears between two
+    samples started in between (it counts from 0); one that exited since the last sample loses at most
+    its last sample interval."""
+
+    def __init__(self, tree: ServerTree) -> None:
+        self.tree = tree
+        self.prev = tree.sample()
+        self.t_prev = time.perf_counter()
+        self.used: dict[tuple[int, int], int] = {}  # ticks since the first sample
+        self.roles: dict[tuple[int, int], str] = {}
+
+    def step(self) -> tuple[float, dict[str, float]]:
+        """Sample again; returns (seconds since the last step, CPU seconds per role since the last step)."""
+        cur, t = self.tree.sample(), time.perf_counter()
+        by_role = dict.fromkeys(ROLES, 0.0)
+        for key, (role, ticks) in cur.items():
+            d = ticks - (self.prev[key][1] if key in self.prev else 0)
+            self.used[key] = self.used.get(key, 0) + d
+            self.roles[key] = role
+            by_role[role] += d / CLK_TCK
+        dt, self.prev, self.t_prev = t - self.t_prev, cur, t
+        return dt, by_role
+
+    def total_by_role(self) -> dict[str, float]:
+        by_role = dict.fromkeys(ROLES, 0.0)
+        for key, ticks in self.used.items():
+            by_role[self.roles[key]] += ticks / CLK_TCK
+        return by_role
+
+    def per_process(self) -> list[tuple[tuple[int, int], str, float]]:
+        return [(key, self.roles[key], ticks / CLK_TCK) for key, ticks in sorted(self.used.items())]
+
+
+def _status_kib(pid: int, keys: tuple[str, ...]) -> dict[str, int]:
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                k = line.split(":", 1)[0]
+                if k in keys:
+                    out[k] = int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
+
+
+def _pss_kib(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def tree_mem(sample: dict[tuple[int, int], tuple[str, int]]) -> dict:
+    """Memory of the tree (MB): VmRSS and VmHWM summed over the processes (pages shared between them
+    count once per process), PSS summed (shared pages split, so it adds up honestly), RSS per role,
+    and VmRSS per process."""
+    rss = hwm = 0
+    pss: int | None = 0
+    by_role = dict.fromkeys(ROLES, 0.0)
+    per_pid = {}
+    for (pid, _), (role, _) in sample.items():
+        st = _status_kib(pid, ("VmRSS", "VmHWM"))
+        rss += st.get("VmRSS", 0)
+        hwm += st.get("VmHWM", 0)
+        by_role[role] += st.get("VmRSS", 0) / 1024
+        per_pid[pid] = st.get("VmRSS", 0) / 1024
+        p = _pss_kib(pid)
+        if p is None and "VmRSS" in st:  # alive but unreadable: no honest sum
+            pss = None
+        elif pss is not None:
+            pss += p or 0  # gone or a zombie: nothing resident
+    seen = bool(sample)
+    return {
+        "rss_mb": rss / 1024 if seen else None,
+        "hwm_mb": hwm / 1024 if seen else None,
+        "pss_mb": pss / 1024 if seen and pss is not None else None,
+        "by_role_rss_mb": {k: round(v, 1) for k, v in by_role.items()},
+        "per_pid_rss_mb": per_pid,
+    }
+
+
+def pid_cpu_seconds(pid: int) -> float:
+    """utime + stime of one process (all its threads), in seconds; 0 if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def machine_cpu_times() -> tuple[int, int]:
+    """(idle + iowait, total) jiffies of all CPUs, from the first line of /proc/stat."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:9]]  # user nice system idle iowait irq softirq steal
+    return v[3] + v[4], sum(v)
+
+
+def idle_pct(t0: tuple[int, int], t1: tuple[int, int]) -> float | None:
+    total = t1[1] - t0[1]
+    return 100 * (t1[0] - t0[0]) / total if total > 0 else None
 
 
 def read_stats(path: Path) -> dict | None:
@@ -376,7 +543,7 @@ def r(x: float | None, nd: int = 1) -> float | None:
 
 
 # ----------------------------------------------------------------------------------------------------
-# One phase: fresh server, N clients, one measurement window
+# The server process
 
 
 class ServerProc:
@@ -406,8 +573,10 @@ class ServerProc:
             await asyncio.sleep(0.05)
         raise RuntimeError(f"server printed no http://127.0.0.1:PORT line within {timeout:.0f} s:\n{self.tail()}")
 
-    def stop(self) -> int | None:
-        # Only the process group we started (start_new_session=True), by its id.
+    def stop(self, tree_keys: list[tuple[int, int]] = ()) -> tuple[int | None, list[str]]:
+        """Stop the process group we started (start_new_session=True), by its id; then any process of
+        the server's tree (last sample) that outlived it (e.g. one that left the group), by its pid
+        and only if its start time still matches. Returns (exit code, leftovers killed)."""
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
                 with contextlib.suppress(ProcessLookupError):
@@ -418,7 +587,223 @@ class ServerProc:
                 except subprocess.TimeoutExpired:
                     continue
         self.log_file.close()
-        return self.proc.returncode
+        leftovers = []
+        deadline = time.monotonic() + 3.0
+        for pid, start in tree_keys:
+            if pid == self.pid:
+                continue
+            while True:
+                info = _scan_one(pid)
+                if info is None or info[2] != start or info[3] == b"Z":
+                    break
+                if time.monotonic() > deadline:  # give it the group's signals' grace, then kill it by pid
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGKILL)
+                    leftovers.append(f"{pid} {shlex.join(proc_argv(pid))[:100]}")
+                    break
+                time.sleep(0.1)
+        return self.proc.returncode, leftovers
+
+
+def _scan_one(pid: int) -> tuple[int, int, int, bytes] | None:
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return int(fields[1]), int(fields[11]) + int(fields[12]), int(fields[19]), fields[0]
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+# ----------------------------------------------------------------------------------------------------
+# The load clients: in this process (--client-procs 1) or split across K worker processes of this script
+
+
+class LocalClients:
+    """Clients in this process's event loop. Also what each --client-procs worker runs."""
+
+    def __init__(self, uri: str) -> None:
+        self.uri = uri
+        self.clients: list[Client] = []
+        self.tasks: list[asyncio.Task] = []
+        self.stop = asyncio.Event()
+        self.snaps0: list = []
+        self.t0 = 0.0
+
+    def pids(self) -> list[int]:
+        return [os.getpid()]
+
+    async def add(self, idxs: list[int]) -> None:
+        for i in idxs:
+            c = Client(i)
+            self.clients.append(c)
+            self.tasks.append(asyncio.create_task(c.run(self.uri, self.stop)))
+
+    async def status(self) -> dict:
+        cs = self.clients
+        return {
+            "receiving": sum(c.first_pose is not None for c in cs),
+            "done": sum(c.first_pose is not None or c.error is not None for c in cs),
+            "frames": sum(c.legs or c.plat for c in cs),
+            "errors": [c.error for c in cs if c.error][:3],
+        }
+
+    async def start_window(self) -> None:
+        self.snaps0 = [c.snapshot() for c in self.clients]
+        for c in self.clients:
+            c.max_gap = 0.0
+            c.last_pose = time.perf_counter()
+            c.latencies = []
+            c.recording = True
+        self.t0 = time.perf_counter()
+
+    async def end_window(self) -> list[dict]:
+        wall = time.perf_counter() - self.t0
+        snaps1 = [c.snapshot() for c in self.clients]
+        for c in self.clients:
+            c.recording = False
+        return [client_record(c, s0, s1, wall) for c, s0, s1 in zip(self.clients, self.snaps0, snaps1, strict=True)]
+
+    async def close(self) -> None:
+        self.stop.set()
+        for c in self.clients:
+            if c.ws is not None:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(c.ws.close(), 2.0)
+        for t in self.tasks:
+            t.cancel()
+        await asyncio.gather(*self.tasks, return_exceptions=True)
+
+
+class RemoteClients:
+    """The same interface over K worker processes (`bench_serve.py --_client-worker URI`), one JSON line
+    per request on the worker's stdin and one per reply on its stdout. Client i lives in worker i % K."""
+
+    def __init__(self, k: int, uri: str) -> None:
+        self.k = k
+        self.uri = uri
+        self.procs: list[asyncio.subprocess.Process] = []
+
+    def pids(self) -> list[int]:
+        return [p.pid for p in self.procs]
+
+    async def open(self) -> None:
+        for _ in range(self.k):
+            self.procs.append(
+                await asyncio.create_subprocess_exec(
+                    sys.executable, str(Path(__file__).resolve()), "--_client-worker", self.uri,
+                    stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, limit=1 << 28,
+                )
+            )  # fmt: skip
+        await self._all({"cmd": "ping"})  # imports done, ready
+
+    async def _ask(self, j: int, msg: dict) -> dict:
+        p = self.procs[j]
+        if p.returncode is None:
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+                p.stdin.write(json.dumps(msg).encode() + b"\n")
+                await p.stdin.drain()
+            line = await p.stdout.readline()
+            if line:
+                return json.loads(line)
+        raise RuntimeError(f"load-client process {j} (pid {p.pid}) exited (code {p.returncode}) on {msg['cmd']}")
+
+    async def _all(self, msg: dict) -> list[dict]:
+        return await asyncio.gather(*(self._ask(j, msg) for j in range(len(self.procs))))
+
+    async def add(self, idxs: list[int]) -> None:
+        parts = [[i for i in idxs if i % self.k == j] for j in range(self.k)]
+        await asyncio.gather(*(self._ask(j, {"cmd": "add", "idx": part}) for j, part in enumerate(parts) if part))
+
+    async def status(self) -> dict:
+        rs = await self._all({"cmd": "status"})
+        out = {k: sum(r[k] for r in rs) for k in ("receiving", "done", "frames")}
+        out["errors"] = [e for r in rs for e in r["errors"]][:3]
+        return out
+
+    async def start_window(self) -> None:
+        await self._all({"cmd": "start"})
+
+    async def end_window(self) -> list[dict]:
+        records = [rec for r in await self._all({"cmd": "end"}) for rec in r["records"]]
+        for rec in records:
+            rec["latencies"] = np.frombuffer(base64.b64decode(rec.pop("latencies_f32")), np.float32).tolist()
+        return sorted(records, key=lambda rec: rec["idx"])
+
+    async def close(self) -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self._all({"cmd": "quit"}), 15.0)
+        for p in self.procs:
+            if p.returncode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.kill()  # by its pid: a worker we started
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(p.wait(), 5.0)
+
+
+async def client_worker(uri: str) -> None:
+    """--_client-worker: serve RemoteClients' requests (stdin) with a LocalClients (replies on stdout)."""
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader(limit=1 << 24)
+    await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+    group = LocalClients(uri)
+    out = sys.stdout.buffer
+    while line := await reader.readline():
+        msg = json.loads(line)
+        cmd, reply = msg["cmd"], {"ok": True}
+        if cmd == "add":
+            await group.add(msg["idx"])
+        elif cmd == "status":
+            reply = await group.status()
+        elif cmd == "start":
+            await group.start_window()
+        elif cmd == "end":
+            records = await group.end_window()
+            for rec in records:
+                rec["latencies_f32"] = base64.b64encode(np.asarray(rec.pop("latencies"), np.float32)).decode()
+            reply = {"records": records}
+        elif cmd == "quit":
+            await group.close()
+        out.write(json.dumps(reply).encode() + b"\n")
+        out.flush()
+        if cmd == "quit":
+            return
+    await group.close()  # the coordinator went away
+
+
+def client_record(c: Client, s0: tuple, s1: tuple, wall: float) -> dict:
+    """One client's counts over the window (JSON-serialisable, so a worker process can send it)."""
+    return {
+        "idx": c.idx,
+        "wall": wall,
+        "legs": s1[0] - s0[0],
+        "plat": s1[1] - s0[1],
+        "use_legs": c.legs > 0,
+        "any_plat": c.plat > 0,
+        "ws_frames": s1[2] - s0[2],
+        "msgs": s1[3] - s0[3],
+        "nbytes": s1[4] - s0[4],
+        "types": {ty: k - s0[5].get(ty, 0) for ty, k in s1[5].items()},
+        "kind_msgs": {k: s1[6][k] - s0[6][k] for k in KINDS},
+        "kind_bytes": {k: s1[7][k] - s0[7][k] for k in KINDS},
+        "gui_keys": {key: k - s0[8].get(key, 0) for key, k in s1[8].items()},
+        "max_gap": c.max_gap,
+        "latencies": c.latencies,
+        "error": c.error,
+        "connected": c.connected,
+        "instances": c.instances,
+        "legs_changes": int(c.legs_changes),
+        "legs_samples": c.legs_samples,
+        "plat_changes": int(c.plat_changes),
+        "plat_samples": c.plat_samples,
+    }
+
+
+# ----------------------------------------------------------------------------------------------------
+# One phase: fresh server, N clients, one measurement window
+
+
+def cpu_role_pct(by_role: dict[str, float], dt: float) -> dict[str, float]:
+    return {k: r(100 * v / dt) for k, v in by_role.items()} if dt > 0 else dict.fromkeys(by_role, 0.0)
 
 
 async def run_phase(n: int, duration: float, args: argparse.Namespace, workdir: Path, label: str) -> dict:
@@ -427,62 +812,72 @@ async def run_phase(n: int, duration: float, args: argparse.Namespace, workdir: 
     with contextlib.suppress(FileNotFoundError):
         stats_path.unlink()
     template = standin_cmd(args.standin_flush) if args.standin else args.server_cmd
+    if args.workers is not None:
+        template += f" --workers {args.workers}"
     cmd = shlex.split(template.format(port=port, stats=str(stats_path), python=sys.executable))
     log(f"[{label}] starting server: {shlex.join(cmd)}")
     server = ServerProc(cmd, workdir / f"server_{label}.log")
+    tree = ServerTree(server.pid)
     res: dict = {"label": label, "clients": n, "server_cmd": shlex.join(cmd), "server_log": str(server.log_path)}
-    clients: list[Client] = []
-    tasks: list[asyncio.Task] = []
-    stop = asyncio.Event()
+    group: LocalClients | RemoteClients | None = None
+    last_keys: list[tuple[int, int]] = []
     try:
         actual_port = await server.wait_url(args.start_timeout)
         if actual_port != port:
             log(f"[{label}] WARNING: asked for port {port}, server reports {actual_port}; using {actual_port}")
         res["port"] = actual_port
         uri = f"ws://127.0.0.1:{actual_port}"
+        if args.client_procs > 1:
+            group = RemoteClients(args.client_procs, uri)
+            await group.open()
+        else:
+            group = LocalClients(uri)
+        res["client_procs"] = args.client_procs
 
-        # Idle server (no clients): RSS and CPU.
+        # Idle server (no clients): RSS and CPU, of the whole tree.
         await asyncio.sleep(1.0)
-        res["server_rss_start_mb"] = proc_mem_mb(server.pid)
-        c0, w0 = proc_cpu_seconds(server.pid), time.perf_counter()
+        idle = TreeCpu(tree)
         await asyncio.sleep(args.idle)
-        res["server_idle_cpu_pct"] = 100 * (proc_cpu_seconds(server.pid) - c0) / (time.perf_counter() - w0)
+        dt, idle_roles = idle.step()
+        res["server_idle_cpu_pct"] = 100 * sum(idle_roles.values()) / dt
+        res["server_idle_cpu_by_role"] = cpu_role_pct(idle_roles, dt)
+        mem0 = tree_mem(idle.prev)
+        res["server_rss_start_mb"] = mem0["rss_mb"]
+        res["server_procs_start"] = {role: sum(v[0] == role for v in idle.prev.values()) for role in ROLES}
 
         # Gradual connect.
         t_ramp = time.perf_counter()
-        for i in range(n):
-            c = Client(i)
-            clients.append(c)
-            tasks.append(asyncio.create_task(c.run(uri, stop)))
-            if (i + 1) % args.ramp_batch == 0 and i + 1 < n:
+        for b in range(0, n, args.ramp_batch):
+            await group.add(list(range(b, min(n, b + args.ramp_batch))))
+            if b + args.ramp_batch < n:
                 await asyncio.sleep(args.ramp_interval)
         deadline = time.monotonic() + args.connect_timeout
         while time.monotonic() < deadline:
-            if all(c.first_pose is not None or c.error for c in clients):
+            status = await group.status()
+            if status["done"] >= n:
                 break
             if server.proc.poll() is not None:
                 raise RuntimeError(f"server exited during ramp-up:\n{server.tail()}")
-            await asyncio.sleep(0.05)
-        receiving = sum(c.first_pose is not None for c in clients)
+            await asyncio.sleep(0.05 if args.client_procs == 1 else 0.2)
+        status = await group.status()
+        receiving = status["receiving"]
         res["ramp_s"] = time.perf_counter() - t_ramp
         res["clients_receiving_before_window"] = receiving
         if receiving < n:
-            errs = [c.error for c in clients if c.error]
-            log(f"[{label}] WARNING: only {receiving}/{n} clients receive pose frames; errors: {errs[:3]}")
+            log(f"[{label}] WARNING: only {receiving}/{n} clients receive pose frames; errors: {status['errors']}")
         log(f"[{label}] {receiving}/{n} clients receiving after {res['ramp_s']:.1f} s; settling {args.settle:.0f} s")
         await asyncio.sleep(args.settle)
 
         # Measurement window.
+        client_pids = group.pids()
+        bench_pids = sorted({os.getpid(), *client_pids})  # the coordinator and the client processes
         st0 = read_stats(stats_path)
-        snaps0 = [c.snapshot() for c in clients]
-        for c in clients:
-            c.max_gap = 0.0
-            c.last_pose = time.perf_counter()
-            c.latencies = []
-            c.recording = True
-        w0, sc0, cc0 = time.perf_counter(), proc_cpu_seconds(server.pid), self_cpu_seconds()
+        await group.start_window()
+        cpu = TreeCpu(tree)
+        w0, m0 = cpu.t_prev, machine_cpu_times()
+        cc0 = {p: pid_cpu_seconds(p) for p in bench_pids}
         per_second = []
-        prev = (w0, sc0, cc0, sum(c.legs or c.plat for c in clients))
+        prev = (w0, dict(cc0), m0, (await group.status())["frames"])
         log(f"[{label}] measuring {duration:.0f} s ...")
         while True:
             now = time.perf_counter()
@@ -490,34 +885,62 @@ async def run_phase(n: int, duration: float, args: argparse.Namespace, workdir: 
             if now >= end:
                 break
             await asyncio.sleep(min(1.0, end - now))
-            t, sc, cc = time.perf_counter(), proc_cpu_seconds(server.pid), self_cpu_seconds()
-            frames = sum(c.legs or c.plat for c in clients)
-            dt = t - prev[0]
+            dt, roles = cpu.step()
+            t, m = cpu.t_prev, machine_cpu_times()
+            cc = {p: pid_cpu_seconds(p) for p in bench_pids}
+            frames = (await group.status())["frames"]
             per_second.append(
                 {
                     "t": r(t - w0, 2),
-                    "server_cpu_pct": r(100 * (sc - prev[1]) / dt),
-                    "client_cpu_pct": r(100 * (cc - prev[2]) / dt),
-                    "pose_fps_per_client": r((frames - prev[3]) / dt / max(n, 1)),
+                    "server_cpu_pct": r(100 * sum(roles.values()) / dt),
+                    "server_cpu_by_role": cpu_role_pct(roles, dt),
+                    "client_cpu_pct": r(100 * sum(cc[p] - prev[1][p] for p in bench_pids) / (t - prev[0])),
+                    "machine_idle_pct": r(idle_pct(prev[2], m)),
+                    "pose_fps_per_client": r((frames - prev[3]) / (t - prev[0]) / max(n, 1)),
                 }
             )
-            prev = (t, sc, cc, frames)
+            prev = (t, cc, m, frames)
             if server.proc.poll() is not None:
                 raise RuntimeError(f"server exited during the measurement:\n{server.tail()}")
-        w1, sc1, cc1 = time.perf_counter(), proc_cpu_seconds(server.pid), self_cpu_seconds()
-        snaps1 = [c.snapshot() for c in clients]
-        for c in clients:
-            c.recording = False
+        cpu.step()
+        w1, m1 = cpu.t_prev, machine_cpu_times()
+        cc1 = {p: pid_cpu_seconds(p) for p in bench_pids}
+        records = await group.end_window()
         st1 = read_stats(stats_path)
-        res["server_rss_end_mb"] = proc_mem_mb(server.pid)
-        res["server_rss_peak_mb"] = proc_mem_mb(server.pid, "VmHWM")
+        last_keys = list(cpu.prev)
+        mem1 = tree_mem(cpu.prev)
+        res["server_rss_end_mb"] = mem1["rss_mb"]
+        res["server_rss_peak_mb"] = mem1["hwm_mb"]
+        res["server_pss_end_mb"] = mem1["pss_mb"]
+        res["server_rss_by_role_end_mb"] = mem1["by_role_rss_mb"]
+        res["server_procs_end"] = {role: sum(v[0] == role for v in cpu.prev.values()) for role in ROLES}
         wall = w1 - w0
         res["duration_s"] = wall
-        res.update(summarise_clients(clients, snaps0, snaps1, wall))
-        res["server_cpu_pct"] = 100 * (sc1 - sc0) / wall
+        res.update(summarise_records(records))
+        by_role = cpu.total_by_role()
+        res["server_cpu_pct"] = 100 * sum(by_role.values()) / wall
         res["server_cpu_pct_machine"] = res["server_cpu_pct"] / NCPU
-        res["client_cpu_pct"] = 100 * (cc1 - cc0) / wall
+        res["server_cpu_by_role"] = cpu_role_pct(by_role, wall)
+        res["server_procs"] = [
+            {
+                "pid": key[0],
+                "role": role,
+                "cpu_pct": r(100 * s / wall),
+                "rss_end_mb": r(mem1["per_pid_rss_mb"].get(key[0])),
+                "cmd": tree.known.get(key, ("", ""))[1],
+            }
+            for key, role, s in cpu.per_process()
+        ]
+        client_s = {p: cc1[p] - cc0[p] for p in bench_pids}
+        res["client_cpu_pct"] = 100 * sum(client_s.values()) / wall
         res["client_cpu_pct_machine"] = res["client_cpu_pct"] / NCPU
+        res["client_cpu_pct_by_proc"] = {
+            ("coordinator+clients" if p == os.getpid() and args.client_procs == 1 else
+             "coordinator" if p == os.getpid() else f"clients-{client_pids.index(p)}"): r(100 * s / wall)
+            for p, s in client_s.items()
+        }  # fmt: skip
+        res["client_cpu_pct_busiest_proc"] = r(max(100 * client_s[p] / wall for p in client_pids))
+        res["machine_idle_pct"] = idle_pct(m0, m1)
         res["per_second"] = per_second
         res["stats_end"] = st1
         if st0 and st1 and "ticks" in st0 and "ticks" in st1:
@@ -525,47 +948,53 @@ async def run_phase(n: int, duration: float, args: argparse.Namespace, workdir: 
             res["server_tick_rate_hz_from_ticks"] = (st1["ticks"] - st0["ticks"]) / wall  # +-1 s stats refresh
         if st1 is None:
             log(f"[{label}] WARNING: no readable stats file {stats_path}")
+        if res["client_cpu_pct_busiest_proc"] > 85:
+            log(
+                f"[{label}] WARNING: a load-client process used {res['client_cpu_pct_busiest_proc']:.0f} % of a"
+                " core: the clients may be the bottleneck (try more --client-procs)"
+            )
     finally:
-        stop.set()
-        for c in clients:
-            if c.ws is not None:
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(c.ws.close(), 2.0)
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        res["server_exit_code"] = server.stop()
+        if group is not None:
+            await group.close()
+        if server.proc.poll() is None:
+            last_keys = list(tree.sample()) or last_keys
+        res["server_exit_code"], leftovers = server.stop(last_keys)
+        if leftovers:
+            res["server_leftovers_killed"] = leftovers
+            log(f"[{label}] WARNING: killed server processes that outlived the serve process: {leftovers}")
     return res
 
 
-def summarise_clients(clients: list[Client], snaps0: list, snaps1: list, wall: float) -> dict:
+def summarise_records(records: list[dict]) -> dict:
     fps, basis, bps, mps, wps, gaps, lats = [], [], [], [], [], [], []
     type_rates: dict[str, list[float]] = {}
     kind_mps: dict[str, list[float]] = {k: [] for k in KINDS}
     kind_bps: dict[str, list[float]] = {k: [] for k in KINDS}
     key_rates: dict[str, list[float]] = {}
-    for c, s0, s1 in zip(clients, snaps0, snaps1, strict=True):
+    for c in records:
+        wall = c["wall"]
         for k in KINDS:
-            kind_mps[k].append((s1[6][k] - s0[6][k]) / wall)
-            kind_bps[k].append((s1[7][k] - s0[7][k]) / wall)
-        for key, count in s1[8].items():
-            key_rates.setdefault(key, []).append((count - s0[8].get(key, 0)) / wall)
-        use_legs = c.legs > 0
-        basis.append("legs" if use_legs else ("platform" if c.plat else "none"))
-        fps.append(((s1[0] - s0[0]) if use_legs else (s1[1] - s0[1])) / wall)
-        wps.append((s1[2] - s0[2]) / wall)
-        mps.append((s1[3] - s0[3]) / wall)
-        bps.append((s1[4] - s0[4]) / wall)
-        gaps.append(1000 * c.max_gap)
-        lats.extend(c.latencies)
-        for ty, k in s1[5].items():
-            type_rates.setdefault(ty, []).append((k - s0[5].get(ty, 0)) / wall)
+            kind_mps[k].append(c["kind_msgs"][k] / wall)
+            kind_bps[k].append(c["kind_bytes"][k] / wall)
+        for key, count in c["gui_keys"].items():
+            key_rates.setdefault(key, []).append(count / wall)
+        use_legs = c["use_legs"]
+        basis.append("legs" if use_legs else ("platform" if c["any_plat"] else "none"))
+        fps.append((c["legs"] if use_legs else c["plat"]) / wall)
+        wps.append(c["ws_frames"] / wall)
+        mps.append(c["msgs"] / wall)
+        bps.append(c["nbytes"] / wall)
+        gaps.append(1000 * c["max_gap"])
+        lats.extend(c["latencies"])
+        for ty, k in c["types"].items():
+            type_rates.setdefault(ty, []).append(k / wall)
     lat_ms = np.asarray(lats) * 1000
     n_basis = {b: basis.count(b) for b in sorted(set(basis))}
+    n = len(records)
     return {
         "pose_basis": n_basis,
-        "clients_connected_end": sum(c.connected for c in clients),
-        "client_errors": [c.error for c in clients if c.error][:5],
+        "clients_connected_end": sum(c["connected"] for c in records),
+        "client_errors": [c["error"] for c in records if c["error"]][:5],
         "fps": summary(fps),
         "fps_per_client": [round(f, 2) for f in fps],
         "clients_ge_goal": sum(f >= GOAL_FPS for f in fps),
@@ -575,7 +1004,7 @@ def summarise_clients(clients: list[Client], snaps0: list, snaps1: list, wall: f
         "msgs_per_s_per_client": summary(mps),
         "ws_frames_per_s_per_client": summary(wps),
         "msg_types_per_s_median": {
-            ty: round(float(np.median(v + [0.0] * (len(clients) - len(v)))), 2) for ty, v in sorted(type_rates.items())
+            ty: round(float(np.median(v + [0.0] * (n - len(v)))), 2) for ty, v in sorted(type_rates.items())
         },
         "by_kind_per_client_median": {
             k: {
@@ -585,15 +1014,17 @@ def summarise_clients(clients: list[Client], snaps0: list, snaps1: list, wall: f
             for k in KINDS
         },
         "gui_updates_per_s_median": {
-            key: round(float(np.median(v + [0.0] * (len(clients) - len(v)))), 2) for key, v in sorted(key_rates.items())
+            key: round(float(np.median(v + [0.0] * (n - len(v)))), 2) for key, v in sorted(key_rates.items())
         },
-        "legs_instances": sorted({c.instances for c in clients if c.instances is not None}),
+        "legs_instances": sorted({c["instances"] for c in records if c["instances"] is not None}),
         "moving": {
-            "legs_changed_samples": sum(c.legs_changes for c in clients),
-            "legs_samples": sum(c.legs_samples for c in clients),
-            "platform_changed_samples": sum(c.plat_changes for c in clients),
-            "platform_samples": sum(c.plat_samples for c in clients),
-            "clients_legs_always_moving": sum(c.legs_samples > 0 and c.legs_changes == c.legs_samples for c in clients),
+            "legs_changed_samples": sum(c["legs_changes"] for c in records),
+            "legs_samples": sum(c["legs_samples"] for c in records),
+            "platform_changed_samples": sum(c["plat_changes"] for c in records),
+            "platform_samples": sum(c["plat_samples"] for c in records),
+            "clients_legs_always_moving": sum(
+                c["legs_samples"] > 0 and c["legs_changes"] == c["legs_samples"] for c in records
+            ),
         },
     }
 
@@ -652,17 +1083,31 @@ def print_phase(p: dict) -> None:
     )
     cpu_s = [s["server_cpu_pct"] for s in p["per_second"]]
     print(
-        f"  server CPU {p['server_cpu_pct']:.1f} % of one core = {p['server_cpu_pct_machine']:.1f} % of the"
-        f" {NCPU}-core machine (idle before clients {p['server_idle_cpu_pct']:.1f} %);"
+        f"  server CPU (whole process tree) {p['server_cpu_pct']:.1f} % of one core"
+        f" = {p['server_cpu_pct_machine']:.1f} % of the {NCPU}-core machine"
+        f" (idle before clients {p['server_idle_cpu_pct']:.1f} %);"
         f" per-second range {fmt(min(cpu_s, default=None))}-{fmt(max(cpu_s, default=None))} %"
     )
+    br = p["server_cpu_by_role"]
+    webs = [q for q in p["server_procs"] if q["role"] == "web"]
     print(
-        f"  server RSS {fmt(p['server_rss_start_mb'])} MB before clients -> {fmt(p['server_rss_end_mb'])} MB"
-        f" at end (peak {fmt(p['server_rss_peak_mb'])} MB)"
+        "  server CPU by role (% of one core): "
+        + ", ".join(f"{k} {br[k]:.1f}" for k in ROLES)
+        + (f"; per web worker {[q['cpu_pct'] for q in webs]}" if len(webs) > 1 else "")
+        + f"; processes {len(p['server_procs'])}"
+        + f" ({', '.join(f'{k} {v}' for k, v in p['server_procs_end'].items() if v)})"
+    )
+    rr = p["server_rss_by_role_end_mb"]
+    print(
+        f"  server RSS (sum over the tree) {fmt(p['server_rss_start_mb'])} MB before clients"
+        f" -> {fmt(p['server_rss_end_mb'])} MB at end (peak {fmt(p['server_rss_peak_mb'])} MB,"
+        f" PSS {fmt(p['server_pss_end_mb'])} MB); at end by role "
+        + ", ".join(f"{k} {v:.0f}" for k, v in rr.items() if v)
     )
     print(
-        f"  load-client process CPU {p['client_cpu_pct']:.1f} % of one core"
-        f" = {p['client_cpu_pct_machine']:.1f} % of the machine"
+        f"  load clients CPU ({p['client_procs']} client process{'es' if p['client_procs'] > 1 else ''})"
+        f" {p['client_cpu_pct']:.1f} % of one core = {p['client_cpu_pct_machine']:.1f} % of the machine"
+        f" {p['client_cpu_pct_by_proc']};  machine idle {fmt(p['machine_idle_pct'])} % over the window"
     )
     fps_s = [s["pose_fps_per_client"] for s in p["per_second"]]
     print(
@@ -805,9 +1250,15 @@ def standin_serve(host: str, port: int, stats_file: Path, flush: bool = False) -
 async def amain(args: argparse.Namespace) -> dict:
     workdir = Path(tempfile.mkdtemp(prefix="nvmp-bench-serve-"))
     phases = []
-    if args.baseline:
-        phases.append(await run_phase(1, args.baseline_duration or args.duration, args, workdir, "baseline"))
-    phases.append(await run_phase(args.clients, args.duration, args, workdir, "main"))
+    if args.curve:
+        for i, n in enumerate(args.curve):
+            if i:
+                await asyncio.sleep(1.0)  # let the previous server's processes go
+            phases.append(await run_phase(n, args.duration, args, workdir, f"curve-{n}"))
+    else:
+        if args.baseline:
+            phases.append(await run_phase(1, args.baseline_duration or args.duration, args, workdir, "baseline"))
+        phases.append(await run_phase(args.clients, args.duration, args, workdir, "main"))
     main_phase = phases[-1]
     for view in args.compare_charts:
         # The same N clients with every tab's charts in another view (e.g. off): the cost of the charts.
@@ -817,12 +1268,15 @@ async def amain(args: argparse.Namespace) -> dict:
             phases.append(await run_phase(args.clients, args.duration, args, workdir, f"charts-{view}"))
         finally:
             args.server_cmd = base
-    return {
+    result = {
         "config": {
             "clients": args.clients,
+            "curve": args.curve,
             "duration_s": args.duration,
             "standin": args.standin,
             "server_cmd_template": standin_cmd(args.standin_flush) if args.standin else args.server_cmd,
+            "workers": args.workers,
+            "client_procs": args.client_procs,
             "ramp": f"{args.ramp_batch} per {args.ramp_interval} s",
             "settle_s": args.settle,
             "cpus": NCPU,
@@ -832,6 +1286,58 @@ async def amain(args: argparse.Namespace) -> dict:
         "phases": phases,
         "goal": goal_check(main_phase),
     }
+    if args.curve:
+        result["curve"] = [curve_row(p) for p in phases if p["label"].startswith("curve-")]
+        result["goal_by_phase"] = {p["label"]: goal_check(p) for p in phases}
+    return result
+
+
+def curve_row(p: dict) -> dict:
+    lat = (p.get("stats_end") or {}).get("tick_lateness_ms") or {}
+    br = p["server_cpu_by_role"]
+    return {
+        "tabs": p["clients"],
+        "fps_min": r(p["fps"]["min"]),
+        "fps_median": r(p["fps"]["median"]),
+        "clients_ge_57": p["clients_ge_goal"],
+        "tick_lateness_p50_ms": r(lat.get("p50"), 2),
+        "tick_lateness_p99_ms": r(lat.get("p99"), 2),
+        "server_cpu_pct": r(p["server_cpu_pct"]),
+        "core_cpu_pct": br["core"],
+        "web_cpu_pct": br["web"],
+        "supervisor_cpu_pct": br["supervisor"],
+        "jobs_cpu_pct": br["jobs"],
+        "web_workers": p["server_procs_end"]["web"],
+        "client_cpu_pct": r(p["client_cpu_pct"]),
+        "client_cpu_pct_busiest_proc": p["client_cpu_pct_busiest_proc"],
+        "machine_idle_pct": r(p["machine_idle_pct"]),
+        "msgs_per_s_per_tab": r(p["msgs_per_s_per_client"]["median"]),
+        "kib_per_s_per_tab": r(
+            None if p["bytes_per_s_per_client"]["median"] is None else p["bytes_per_s_per_client"]["median"] / 1024
+        ),
+        "server_rss_end_mb": r(p["server_rss_end_mb"], 0),
+    }
+
+
+def print_curve(rows: list[dict]) -> None:
+    """The curve as a Markdown table (CPU in % of one core; web = the web workers summed)."""
+    cols = (
+        "tabs", "pose frames/s min / median", "clients >= 57", "tick lateness p50 / p99 ms", "server CPU total",
+        "core", "web", "supervisor", "jobs", "load clients CPU", "machine idle %", "msgs/s per tab",
+        "KiB/s per tab", "server RSS MB",
+    )  # fmt: skip
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---:|" * len(cols))
+    for w in rows:
+        web = fmt(w["web_cpu_pct"]) + (f" ({w['web_workers']} workers)" if w["web_workers"] else "")
+        cells = (
+            w["tabs"], f"{fmt(w['fps_min'])} / {fmt(w['fps_median'])}", f"{w['clients_ge_57']}/{w['tabs']}",
+            f"{fmt(w['tick_lateness_p50_ms'], 2)} / {fmt(w['tick_lateness_p99_ms'], 2)}",
+            fmt(w["server_cpu_pct"]), fmt(w["core_cpu_pct"]), web, fmt(w["supervisor_cpu_pct"]),
+            fmt(w["jobs_cpu_pct"]), fmt(w["client_cpu_pct"]), fmt(w["machine_idle_pct"]),
+            fmt(w["msgs_per_s_per_tab"]), fmt(w["kib_per_s_per_tab"]), fmt(w["server_rss_end_mb"], 0),
+        )  # fmt: skip
+        print("| " + " | ".join(str(c) for c in cells) + " |")
 
 
 def main() -> None:
@@ -865,15 +1371,47 @@ def main() -> None:
     ap.add_argument("--idle", type=float, default=2.0, help="idle CPU measurement before clients (s)")
     ap.add_argument("--connect-timeout", type=float, default=60.0)
     ap.add_argument("--start-timeout", type=float, default=60.0)
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="pass `--workers N` to the server (N web worker processes + a core process; 0 = one process);"
+        " not passed at all when not given",
+    )
+    ap.add_argument(
+        "--client-procs",
+        type=int,
+        default=1,
+        metavar="K",
+        help="split the load clients across K processes of this script (default 1: all in this process)",
+    )
+    ap.add_argument(
+        "--curve",
+        type=lambda s: [int(x) for x in s.split(",") if x.strip()],
+        default=None,
+        metavar="N1,N2,...",
+        help="one fresh server phase per client count (no baseline), then a Markdown table",
+    )
     ap.add_argument("--_standin-serve", dest="standin_serve", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_standin-flush", dest="standin_flush_serve", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--stats-file", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--host", default="127.0.0.1", help=argparse.SUPPRESS)
+    ap.add_argument("--_client-worker", dest="client_worker", metavar="URI", help=argparse.SUPPRESS)
     args = ap.parse_args()
 
     if args.standin_serve:
         standin_serve(args.host, args.port or 8080, args.stats_file, args.standin_flush_serve)
         return
+    if args.client_worker:
+        asyncio.run(client_worker(args.client_worker))
+        return
+    if args.client_procs < 1:
+        ap.error("--client-procs must be >= 1")
+    if args.workers is not None and args.standin:
+        ap.error("--workers is for `nvmp serve`; the stand-in has no workers")
+    if args.curve is not None and (not args.curve or min(args.curve) < 1):
+        ap.error("--curve needs client counts >= 1, e.g. 10,30,60")
 
     try:
         result = asyncio.run(amain(args))
@@ -882,14 +1420,26 @@ def main() -> None:
         sys.exit(2)
     if args.json:
         print(json.dumps(result, indent=2, default=float))
+        if args.curve:
+            with contextlib.redirect_stdout(sys.stderr):
+                print_curve(result["curve"])
         return
     cfg = result["config"]
+    workers = "" if cfg["workers"] is None else f" --workers {cfg['workers']}"
     print(
-        f"NVMP serve benchmark: {'stand-in' if cfg['standin'] else 'nvmp serve --demo'}, {NCPU} CPUs,"
+        f"NVMP serve benchmark: {'stand-in' if cfg['standin'] else 'nvmp serve --demo' + workers}, {NCPU} CPUs,"
+        f" {cfg['client_procs']} load-client process{'es' if cfg['client_procs'] > 1 else ''},"
         f" ramp {cfg['ramp']}, settle {cfg['settle_s']:.0f} s, workdir {cfg['workdir']}"
     )
     for p in result["phases"]:
         print_phase(p)
+    if args.curve:
+        print()
+        print_curve(result["curve"])
+        print()
+        for label, g in result["goal_by_phase"].items():
+            print(f"goal ({label}): " + ", ".join(f"{k} {'PASS' if v else 'FAIL'}" for k, v in g.items()))
+        return
     g = result["goal"]
     print(
         "goal (main phase): "
