@@ -184,34 +184,97 @@ def cmd_fk(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def cmd_serve(args: argparse.Namespace) -> int:
+def _ride(args: argparse.Namespace, platform: Platform) -> object:
     from nvmp.formats.ride import RideError, read_ride
-    from nvmp.io.joystick import pygame_backend
-    from nvmp.web.server import DEMO_RIDE, ServeError, serve
+    from nvmp.web.server import DEMO_RIDE
 
+    if args.no_ride:
+        return None
+    path = Path(args.ride) if args.ride else DEMO_RIDE
+    if not (args.ride or path.exists()):
+        return None
+    try:
+        return read_ride(path, platform)
+    except RideError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def _core_kwargs(args: argparse.Namespace, platform: Platform) -> dict:
+    """The simulation's options, as `serve` and `core` take them."""
+    from nvmp.io.joystick import pygame_backend
+
+    ride = _ride(args, platform)
+    return dict(
+        demo=args.demo, stats_file=args.stats_file, ride=ride, play=args.play and ride is not None,
+        joystick=None if args.no_joystick else pygame_backend,
+        net_host=args.net_host, moog_port=args.moog_port, moog_revision=args.moog_revision,
+        engage_delay=args.engage_delay, moog_watchdog=args.moog_watchdog, net_port=args.net_port,
+        moog_output=args.moog_output, operator_token=args.operator_token,
+        joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
+    )  # fmt: skip
+
+
+def _recordings(args: argparse.Namespace) -> Path | None:
+    return None if args.recordings == "" else Path(args.recordings)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from nvmp.web.server import ServeError, serve
+
+    if args.workers:
+        from nvmp.cli.supervisor import supervise
+
+        return supervise(args)
     platform = _platform(args)
-    ride = None
-    if not args.no_ride:
-        path = Path(args.ride) if args.ride else DEMO_RIDE
-        if args.ride or path.exists():
-            try:
-                ride = read_ride(path, platform)
-            except RideError as exc:
-                raise CliError(str(exc)) from exc
-    recordings = None if args.recordings == "" else Path(args.recordings)
     try:
         return serve(
-            platform, args.host, args.port, demo=args.demo, stats_file=args.stats_file,
-            ride=ride, play=args.play and ride is not None, recordings=recordings,
-            joystick=None if args.no_joystick else pygame_backend, charts=args.charts,
-            net_host=args.net_host, moog_port=args.moog_port, moog_revision=args.moog_revision,
-            engage_delay=args.engage_delay, moog_watchdog=args.moog_watchdog, net_port=args.net_port,
-            moog_output=args.moog_output,
-            operator_token=args.operator_token,
-            joystick_mappings=None if args.joystick_mappings == "" else Path(args.joystick_mappings),
+            platform, args.host, args.port, recordings=_recordings(args), charts=args.charts,
+            **_core_kwargs(args, platform),
         )  # fmt: skip
     except ServeError as exc:
         raise CliError(str(exc)) from exc
+
+
+def cmd_core(args: argparse.Namespace) -> int:
+    from nvmp.io.rt_core import run_core
+
+    platform = _platform(args)
+    try:
+        return run_core(platform, args.link, **_core_kwargs(args, platform))
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot start the core: {exc}") from exc
+
+
+def cmd_web(args: argparse.Namespace) -> int:
+    from nvmp.web.server import ServeError
+    from nvmp.web.worker import run_web
+
+    try:
+        return run_web(
+            args.core, args.worker_index, args.host, args.port, args.reuse_port, _recordings(args), args.charts
+        )
+    except (ServeError, ValueError) as exc:
+        raise CliError(str(exc)) from exc
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"not a number of web workers (0..64): {text!r}")
+    return n
+
+
+def _link(text: str) -> str:
+    from nvmp.io.core_link import endpoints
+
+    try:
+        endpoints(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    return text
 
 
 def _port(text: str) -> int:
@@ -242,8 +305,82 @@ def cmd_meshes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _web_options(p: argparse.ArgumentParser) -> None:
+    """What a web server (`serve`, `web`) is asked: where it listens, recordings, charts."""
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, loopback only)")
+    p.add_argument("--port", type=_port, default=8080, help="port (default 8080); a busy port is an error")
+    p.add_argument(
+        "--recordings", default="recordings", metavar="DIR", help="folder for recordings (default ./recordings)"
+    )
+    p.add_argument(
+        "--charts", choices=("corner", "large", "off"), default="corner",
+        help="how every new tab shows its live charts: one in the corner (default), all large, or hidden",
+    )  # fmt: skip
+
+
+def _core_options(p: argparse.ArgumentParser) -> None:
+    """What the simulation is asked (`serve`, `core`): demo, ride, statistics, network roles, joysticks."""
+    from nvmp.cli.ride_commands import positive_float
+
+    p.add_argument("--demo", action="store_true", help="start every new tab in the built-in demo motion")
+    p.add_argument("--stats-file", type=Path, help="rewrite loop statistics (JSON) to this file every second")
+    p.add_argument("--ride", metavar="FILE", help="ride offered to every tab (default: rides/daytona.ride)")
+    p.add_argument("--no-ride", action="store_true", help="offer no ride")
+    p.add_argument("--play", action="store_true", help="every new tab starts playing the ride, looped")
+    p.add_argument(
+        "--moog-port",
+        type=_port,
+        metavar="PORT",
+        help="listen like a Moog 6DOF2000E on this UDP port (the hardware's is 991, which needs root)",
+    )
+    p.add_argument(
+        "--moog-revision",
+        choices=("E11", "E16"),
+        default="E11",
+        help="interface heave zero: E11 settled bottom (default), E16 neutral",
+    )
+    p.add_argument(
+        "--engage-delay",
+        type=positive_float,
+        default=ENGAGE_DELAY,
+        metavar="S",
+        help=f"the virtual base's engage time (default {ENGAGE_DELAY:g} s, as the hardware)",
+    )
+    p.add_argument(
+        "--moog-watchdog",
+        type=positive_float,
+        default=WATCHDOG_S,
+        metavar="S",
+        help=f"the virtual base faults when no valid packet has arrived for this long (default {WATCHDOG_S:g} s, "
+        "judged by the kernel's arrival times)",
+    )
+    p.add_argument("--net-port", type=_port, metavar="PORT", help="receive NVMP frames on this UDP port")
+    p.add_argument(
+        "--net-host",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address the UDP listeners bind (default 127.0.0.1, loopback only)",
+    )
+    p.add_argument(
+        "--moog-output",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="drive a real 6DOF2000E at HOST:PORT (off unless given; the operator arms it in the GUI)",
+    )
+    p.add_argument(
+        "--operator-token",
+        metavar="TOKEN",
+        help="the secret that arms --moog-output (default: a random one, printed at start)",
+    )
+    p.add_argument("--no-joystick", action="store_true", help="no joystick input (pygame/SDL is not started)")
+    p.add_argument(
+        "--joystick-mappings", default="joystick-mappings", metavar="DIR",
+        help="folder for saved joystick mappings, one file per device model (default ./joystick-mappings)",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from nvmp.cli.ride_commands import add_analyze_parser, add_convert_parser, positive_float
+    from nvmp.cli.ride_commands import add_analyze_parser, add_convert_parser
 
     parser = argparse.ArgumentParser(
         prog="nvmp",
@@ -302,71 +439,45 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=CONVENTIONS,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, loopback only)")
-    p.add_argument("--port", type=_port, default=8080, help="port (default 8080); a busy port is an error")
-    p.add_argument("--demo", action="store_true", help="start every new tab in the built-in demo motion")
-    p.add_argument("--stats-file", type=Path, help="rewrite loop statistics (JSON) to this file every second")
-    p.add_argument("--ride", metavar="FILE", help="ride offered to every tab (default: rides/daytona.ride)")
-    p.add_argument("--no-ride", action="store_true", help="offer no ride")
-    p.add_argument("--play", action="store_true", help="every new tab starts playing the ride, looped")
+    _web_options(p)
+    _core_options(p)
     p.add_argument(
-        "--recordings", default="recordings", metavar="DIR", help="folder for recordings (default ./recordings)"
-    )
-    p.add_argument(
-        "--charts", choices=("corner", "large", "off"), default="corner",
-        help="how every new tab shows its live charts: one in the corner (default), all large, or hidden",
-    )  # fmt: skip
-    p.add_argument(
-        "--moog-port",
-        type=_port,
-        metavar="PORT",
-        help="listen like a Moog 6DOF2000E on this UDP port (the hardware's is 991, which needs root)",
-    )
-    p.add_argument(
-        "--moog-revision",
-        choices=("E11", "E16"),
-        default="E11",
-        help="interface heave zero: E11 settled bottom (default), E16 neutral",
-    )
-    p.add_argument(
-        "--engage-delay",
-        type=positive_float,
-        default=ENGAGE_DELAY,
-        metavar="S",
-        help=f"the virtual base's engage time (default {ENGAGE_DELAY:g} s, as the hardware)",
-    )
-    p.add_argument(
-        "--moog-watchdog",
-        type=positive_float,
-        default=WATCHDOG_S,
-        metavar="S",
-        help=f"the virtual base faults when no valid packet has arrived for this long (default {WATCHDOG_S:g} s, "
-        "judged by the kernel's arrival times)",
-    )
-    p.add_argument("--net-port", type=_port, metavar="PORT", help="receive NVMP frames on this UDP port")
-    p.add_argument(
-        "--net-host",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="address the UDP listeners bind (default 127.0.0.1, loopback only)",
-    )
-    p.add_argument(
-        "--moog-output",
-        type=_host_port,
-        metavar="HOST:PORT",
-        help="drive a real 6DOF2000E at HOST:PORT (off unless given; the operator arms it in the GUI)",
-    )
-    p.add_argument(
-        "--operator-token",
-        metavar="TOKEN",
-        help="the secret that arms --moog-output (default: a random one, printed at start)",
-    )
-    p.add_argument("--no-joystick", action="store_true", help="no joystick input (pygame/SDL is not started)")
-    p.add_argument(
-        "--joystick-mappings", default="joystick-mappings", metavar="DIR",
-        help="folder for saved joystick mappings, one file per device model (default ./joystick-mappings)",
+        "--workers", type=_workers, default=0, metavar="N",
+        help="N >= 1: the 60 Hz core in a process of its own and N web processes sharing the port "
+        "(docs/deploy.md); 0 (default): everything in this one process",
     )  # fmt: skip
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser(
+        "core",
+        parents=[common],
+        help="run the real-time core alone (every tab's 60 Hz tick, network roles, joysticks) for `nvmp web` workers",
+        description="The real-time core of a classroom spread over processes or machines (docs/deploy.md): "
+        "it runs every trainee's platform and serves the web workers that reach it at --link.",
+    )
+    p.add_argument(
+        "--link", type=_link, required=True, metavar="ADDR",
+        help="ZeroMQ address the workers reach: tcp://HOST:PORT (uses PORT and PORT+1) or ipc:///PATH",
+    )  # fmt: skip
+    _core_options(p)
+    p.set_defaults(func=cmd_core)
+
+    p = sub.add_parser(
+        "web",
+        help="run one web worker: a viser server for browser tabs, fed by an `nvmp core`",
+        description="One web worker (docs/deploy.md): the tabs that connect to it get their platform from "
+        "the real-time core at --core.",
+    )
+    p.add_argument("--core", type=_link, required=True, metavar="ADDR", help="the core's --link address")
+    p.add_argument(
+        "--worker-index", type=int, default=1, metavar="K",
+        help="this worker's number, unique among the core's workers (0..1999; default 1)",
+    )  # fmt: skip
+    p.add_argument(
+        "--reuse-port", action="store_true", help="share --port with other workers on this machine (SO_REUSEPORT)"
+    )
+    _web_options(p)
+    p.set_defaults(func=cmd_web)
 
     p = sub.add_parser(
         "meshes",

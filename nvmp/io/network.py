@@ -47,6 +47,7 @@ class MoogBaseService:
     """The virtual 6DOF2000E on UDP; see the module docstring."""
 
     label = "Moog base"
+    kind = "moog base"  # what a web worker, which holds no service, tells the roles apart by
 
     def __init__(
         self,
@@ -138,6 +139,7 @@ class FrameInputService:
     """NVMP frames on UDP, followed by any number of tabs; see the module docstring."""
 
     label = "NVMP frames"
+    kind = "frames"
 
     def __init__(self, platform: Platform, host: str = "127.0.0.1", port: int = NET_PORT) -> None:
         self.platform = platform

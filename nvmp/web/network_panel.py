@@ -109,7 +109,7 @@ class NetworkPanel:
             st = source.status()
             udp = st["udp"]
             last_error = udp.get("last_error")
-            if isinstance(source, MoogBaseService):
+            if source.kind == "moog base":
                 holder = "nobody (own model)" if st["holder"] is None else f"trainee #{st['holder']}"
                 detail = f"{st['state']}, faults {', '.join(st['faults']) or 'none'}; platform: {holder}"
                 c = st["counters"]

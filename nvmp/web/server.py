@@ -42,7 +42,13 @@ from nvmp.sim.tick_loop import STATS_WINDOW, TickStats, print_summary, run_at  #
 from nvmp.web.gui import CAMERA_HOME, TraineePanel
 from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.scene import PlatformScene
-from nvmp.web.viser_adapter import FrameSender, connection_done, install_inbound_limits, message_buffer
+from nvmp.web.viser_adapter import (
+    FrameSender,
+    connection_done,
+    install_inbound_limits,
+    message_buffer,
+    reuse_port_while_starting,
+)
 
 RATE_HZ = 60.0
 RIDES_ROOT = Path(__file__).resolve().parents[2] / "rides"  # the repository's rides/
@@ -62,6 +68,31 @@ def check_port_free(host: str, port: int) -> None:
         ports.check_port_free(host, port)
     except ports.PortBusyError as exc:
         raise ServeError(str(exc)) from exc
+
+
+def open_viser(host: str, port: int, reuse_port: bool = False) -> viser.ViserServer:
+    """NVMP's viser server on exactly host:port (ServeError if it cannot be), share button off,
+    camera home. `reuse_port`: share the port with the other web workers (SO_REUSEPORT)."""
+    if not reuse_port:
+        check_port_free(host, port)
+    with reuse_port_while_starting() if reuse_port else contextlib.nullcontext():
+        server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
+    if server.get_port() != port:
+        server.stop()
+        raise ServeError(f"port {port} on {host} was taken while starting; nothing is listening there")
+    # The share button asks the server to open a public tunnel to an outside relay: hide it
+    # and refuse the request server-side too (a tab could still send the message).
+    server.gui.configure_theme(show_share_button=False, dark_mode=False, brand_color=(38, 74, 128))
+    server.request_share_url = _refuse_share  # type: ignore[method-assign]
+    server.initial_camera.position = CAMERA_HOME["position"]
+    server.initial_camera.look_at = CAMERA_HOME["look_at"]
+    server.initial_camera.up = CAMERA_HOME["up_direction"]
+    return server
+
+
+def _refuse_share(*args: object, **kwargs: object) -> None:
+    print("nvmp: refused a share-URL (public tunnel) request from a browser tab", file=sys.stderr)
+    return None
 
 
 @dataclass
@@ -99,7 +130,6 @@ class App:
         moog_output: tuple[str, int] | None = None,
         operator_token: str | None = None,
     ) -> None:
-        check_port_free(host, port)
         self.platform = platform
         self.demo = demo
         self.ride, self.play, self.recordings = ride, play, recordings
@@ -120,18 +150,8 @@ class App:
         keep_large_blocks_separate()  # a closed tab's big ride goes back to the system when freed
         self.jobs = JobPool()  # PNG/CSV exports and ride decoding, off this process's GIL
         install_inbound_limits()  # one tab's message flood slows that tab alone
-        self.server = viser.ViserServer(host=host, port=port, label="NVMP", verbose=False)
-        if self.server.get_port() != port:
-            self.server.stop()
-            raise ServeError(f"port {port} on {host} was taken while starting; nothing is listening there")
+        self.server = open_viser(host, port)
         self.host, self.port = host, port
-        # The share button asks the server to open a public tunnel to an outside relay: hide it
-        # and refuse the request server-side too (a tab could still send the message).
-        self.server.gui.configure_theme(show_share_button=False, dark_mode=False, brand_color=(38, 74, 128))
-        self.server.request_share_url = self._refuse_share  # type: ignore[method-assign]
-        self.server.initial_camera.position = CAMERA_HOME["position"]
-        self.server.initial_camera.look_at = CAMERA_HOME["look_at"]
-        self.server.initial_camera.up = CAMERA_HOME["up_direction"]
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
         # Everything built so far lives for the whole run: move it out of the cyclic garbage
@@ -158,11 +178,6 @@ class App:
             self.joystick.start()
         self._thread = threading.Thread(target=self._run, name="nvmp-60hz", daemon=True)
         self._thread.start()
-
-    @staticmethod
-    def _refuse_share(*args: object, **kwargs: object) -> None:
-        print("nvmp: refused a share-URL (public tunnel) request from a browser tab", file=sys.stderr)
-        return None
 
     @property
     def url(self) -> str:

@@ -17,11 +17,14 @@ reaches either rate.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import functools
 import inspect
 import itertools
 import math
+import threading
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterator
 
 import numpy as np
 import viser
@@ -333,6 +336,27 @@ def send_uplot_data(handle: viser.GuiUplotHandle, data: tuple[np.ndarray, ...]) 
 
 
 # ---- what this module relies on -----------------------------------------------------------------
+_serve_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def reuse_port_while_starting() -> Iterator[None]:
+    """Servers started within this bind their port with SO_REUSEPORT, so several web worker
+    processes can listen on one port and the kernel hands each new connection (a tab's websocket,
+    a page request) to one of them. viser has no option for it: its websockets server is made
+    with the `serve` of websockets.asyncio.server, whose extra keywords reach the event loop's
+    create_server."""
+    import websockets.asyncio.server as ws_server
+
+    original = ws_server.serve
+    with _serve_lock:
+        ws_server.serve = functools.partial(original, reuse_port=True)  # type: ignore[assignment]
+        try:
+            yield
+        finally:
+            ws_server.serve = original
+
+
 def check_internals() -> list[str]:
     """What of viser's internals this module uses has moved (empty: all there)."""
     problems = []
