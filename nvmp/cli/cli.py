@@ -442,9 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     _web_options(p)
     _core_options(p)
     p.add_argument(
-        "--workers", type=_workers, default=0, metavar="N",
-        help="N >= 1: the 60 Hz core in a process of its own and N web processes sharing the port "
-        "(docs/deploy.md); 0 (default): everything in this one process",
+        "--workers", type=_workers, default=os.cpu_count() or 1, metavar="N",
+        help="web processes sharing the port, with the 60 Hz core in a process of its own (default: one per "
+        "core of this machine; docs/deploy.md); 0: everything in this one process",
     )  # fmt: skip
     p.set_defaults(func=cmd_serve)
 

@@ -133,15 +133,20 @@ class Supervisor:
         return 0
 
     def stop(self) -> None:
+        """All at once: the core parks an engaged base first thing, each worker completes its
+        tabs' recordings; then wait for them all."""
         self._stopping.set()
-        for web in self.webs.values():
-            web.signal(signal.SIGTERM)
-        for web in self.webs.values():
-            web.wait(STOP_WAIT_S)
+        children = [c for c in (self.core, *self.webs.values()) if c is not None]
+        for child in children:
+            child.signal(signal.SIGTERM)
+        for child in children:
+            child.wait(STOP_WAIT_S)
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+    def again(self) -> None:
+        """A second signal: the core stops waiting for the base to park (as `nvmp serve` does)."""
         if self.core is not None:
             self.core.signal(signal.SIGTERM)
-            self.core.wait(STOP_WAIT_S)
-        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 def supervise(args: argparse.Namespace) -> int:
@@ -149,6 +154,8 @@ def supervise(args: argparse.Namespace) -> int:
     stop_now = threading.Event()
 
     def handle(signum: int, frame: object) -> None:
+        if stop_now.is_set():
+            supervisor.again()
         stop_now.set()
         supervisor._stopping.set()
 

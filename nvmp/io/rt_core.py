@@ -11,6 +11,7 @@ loses its sessions (its tabs are gone with it); one that says hello again starts
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -355,14 +356,17 @@ class RealtimeCore:
             self._drop_worker(worker)
 
     # ---- shutdown ------------------------------------------------------------------------------
-    def stop(self, park_timeout: float = 6.0) -> None:
-        """The first PARK to an engaged base at once, then the tick, the link and the services."""
-        output = self.network.output
-        if output is not None and output.moving:
-            output.stop()
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.link.close()
+    def stop(self, park_timeout: float = 6.0, hold: Callable = contextlib.nullcontext) -> None:
+        """The first PARK to an engaged base at once, then the tick and the link, then the base's
+        parking waited for (at most `park_timeout` s; within `hold()` only the first two run, so a
+        second signal can cut the wait short, as in the one-process server)."""
+        with hold():
+            output = self.network.output
+            if output is not None and output.moving:
+                output.stop()
+            self._stop.set()
+            self._thread.join(timeout=2)
+            self.link.close()
         self._close_services(park_timeout)
 
     def _close_services(self, park_timeout: float = 6.0) -> None:
@@ -406,10 +410,9 @@ def run_core(platform: Platform, link: str, **options: object) -> int:
     finally:
         if core is not None:
             try:
-                with signals.held():
-                    core.stop()
-            except Shutdown:
-                pass
+                core.stop(hold=signals.held)
+            except Shutdown as exc:
+                print(f"nvmp core: {exc} again: not waiting for the motion base to park", file=sys.stderr, flush=True)
     return 0
 
 
