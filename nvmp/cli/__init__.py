@@ -1,3 +1,4 @@
-"""The command line: `nvmp platform | ik | fk | serve | meshes | convert | analyze` (the console
-script is nvmp.cli.cli:main). The top layer: it may import every other layer; nothing imports it.
+"""The command line: `nvmp platform | ik | fk | serve | core | web | meshes | convert | analyze`
+(the console script is nvmp.cli.cli:main; `supervisor` runs `serve --workers N`). The top layer:
+it may import every other layer; nothing imports it.
 """

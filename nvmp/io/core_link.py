@@ -27,6 +27,9 @@ import zmq
 
 # A worker's frames queued in the core at most (2 s at 60 Hz); past it that worker's oldest go.
 FRAME_QUEUE = 120
+# The largest call a worker may send: a ride of the largest upload (32 MB of 16-bit frames) as
+# float64 frames is ~134 MB. A peer's bigger message is dropped by ZeroMQ, unread.
+MAX_CALL_BYTES = 160 * 1024 * 1024
 CALL_TIMEOUT_S = 2.0  # a call the core does not answer within this fails (the tab is told)
 
 ALLOWED = {
@@ -112,6 +115,7 @@ class CoreLink:
         self._context = zmq.Context()
         self._router = self._context.socket(zmq.ROUTER)
         self._router.setsockopt(zmq.LINGER, 0)
+        self._router.setsockopt(zmq.MAXMSGSIZE, MAX_CALL_BYTES)
         self._router.bind(calls)
         self._pub = self._context.socket(zmq.PUB)
         self._pub.setsockopt(zmq.LINGER, 0)

@@ -12,6 +12,7 @@ loses its sessions (its tabs are gone with it); one that says hello again starts
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import sys
@@ -94,6 +95,8 @@ class RealtimeCore:
         except Exception:
             self._close_services()
             raise
+        gc.collect()
+        gc.freeze()  # what lives for the whole run leaves the collector's generations (see server.App)
         self._thread = threading.Thread(target=self._run, name="nvmp-core-60hz", daemon=True)
         self._thread.start()
 
@@ -157,7 +160,7 @@ class RealtimeCore:
     def _session(self, worker: int, session_id: object) -> Session:
         if not isinstance(session_id, int) or self._owner.get(session_id) != worker:
             raise KeyError(f"no session {session_id!r} of worker {worker}")
-        session = next((s for s in self.simulation.sessions if s.id == session_id), None)
+        session = self.simulation.get(session_id)
         if session is None:
             raise KeyError(f"no session {session_id!r}")
         return session
@@ -177,7 +180,7 @@ class RealtimeCore:
                 return
             self._owner.pop(session_id, None)
             self._sent.pop(session_id, None)
-        session = next((s for s in self.simulation.sessions if s.id == session_id), None)
+        session = self.simulation.get(session_id)
         self.simulation.remove(session_id)
         if session is None:
             return

@@ -9,6 +9,7 @@ gives them back. Both cross the core link (nvmp/io/core_link.py), so they hold n
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -55,6 +56,7 @@ class StickView:
 
 @dataclass(frozen=True)
 class SessionView:
+    seq: int  # views are numbered as they are made: a worker never goes back to an older one
     machine_state: MachineState
     phase: Phase
     target: np.ndarray
@@ -71,7 +73,7 @@ class SessionView:
         """Equal but for the clocks and the notices: nothing a panel shows has changed."""
         if other is None:
             return False
-        skip = {"sim_time", "input_age", "notices", "target", "playback"}
+        skip = {"seq", "sim_time", "input_age", "notices", "target", "playback"}
         if any(getattr(self, f.name) != getattr(other, f.name) for f in fields(self) if f.name not in skip):
             return False
         if not np.array_equal(self.target, other.target):
@@ -101,6 +103,9 @@ def stick_view(stick: JoystickSource) -> StickView:
     return StickView(stick.device, stick.lost, command.mapping if command is not None else None)
 
 
+_seq = itertools.count(1)  # next() under the session's lock: a later view has the newer state
+
+
 def view_of(s: Session, now: float, take_notices: bool = True) -> SessionView:
     """A snapshot of `s` (take its lock first); its notices are handed over (emptied) if asked."""
     notices = tuple(s.notices) if take_notices else ()
@@ -108,6 +113,7 @@ def view_of(s: Session, now: float, take_notices: bool = True) -> SessionView:
         s.notices.clear()
     follower = s.network
     return SessionView(
+        next(_seq),
         s.machine_state,
         s.phase,
         np.array(s.target, dtype=float),

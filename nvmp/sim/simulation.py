@@ -85,6 +85,10 @@ class Simulation:
             for key in [k for k in self._fault_log if k[0] == session_id]:
                 del self._fault_log[key]
 
+    def get(self, session_id: int) -> Session | None:
+        with self._lock:
+            return self._sessions.get(session_id)
+
     @property
     def sessions(self) -> list[Session]:
         with self._lock:

@@ -46,10 +46,15 @@ class RemoteSession:
 
     # ---- reads, from the newest view -----------------------------------------------------------
     def _apply(self, view: SessionView) -> None:
-        self._view = view
-        self._input_at = time.perf_counter() - view.input_age
+        """Take a view from a call's answer or a frame message; one older than the view held (a
+        frame message made before a call's answer, arriving after it) brings only its notices."""
         if view.notices:
             self.notices.extend(view.notices)
+        current = getattr(self, "_view", None)
+        if current is not None and view.seq <= current.seq:
+            return
+        self._view = view
+        self._input_at = time.perf_counter() - view.input_age
 
     @property
     def machine_state(self) -> MachineState:

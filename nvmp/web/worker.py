@@ -12,6 +12,7 @@ fresh session); the core and the other workers' tabs go on.
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import sys
@@ -90,6 +91,8 @@ class WebWorker:
         self.host, self.port = host, port
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
+        gc.collect()
+        gc.freeze()  # what lives for the whole run leaves the collector's generations (see server.App)
         self._reader = threading.Thread(target=self._read, name="nvmp-web-frames", daemon=True)
         self._reader.start()
         self._beat = threading.Thread(target=self._heartbeat, name="nvmp-web-heartbeat", daemon=True)
