@@ -11,6 +11,9 @@ since every tab's platform died with it. SIGINT, SIGTERM and SIGHUP stop the wor
 from __future__ import annotations
 
 import argparse
+import ctypes
+import fcntl
+import os
 import shutil
 import signal
 import subprocess
@@ -18,12 +21,14 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from nvmp.io import ports
 from nvmp.io.ports import lan_addresses
 from nvmp.io.signals import SHUTDOWN_SIGNALS
 
+PR_SET_PDEATHSIG = 1  # prctl(2)
 START_TIMEOUT_S = 60.0  # a cold start compiles the IK kernel (numba) and may build the meshes
 RESTART_PAUSE_S = 1.0
 STOP_WAIT_S = 10.0
@@ -50,6 +55,23 @@ def _forwarded(args: argparse.Namespace, options: tuple[str, ...], flags: tuple[
     return out
 
 
+def _end_with_parent(parent: int) -> Callable[[], None] | None:
+    """Run in the child before it starts: SIGTERM it when the supervisor dies, even by SIGKILL
+    (Linux's PR_SET_PDEATHSIG), so no core or worker outlives it holding the port. libc is looked
+    up here, in the parent: the child of a threaded process should only make plain calls."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None  # not Linux: the children outlive a killed supervisor
+
+    def set_up() -> None:
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # it died before the line above
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return set_up
+
+
 class Child:
     """One child process; its output lines are echoed, the first matching `ready` is waited for."""
 
@@ -57,8 +79,9 @@ class Child:
         self.name, self.argv, self.ready_text = name, argv, ready
         self.ready = threading.Event()
         self.process = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=None, text=True, bufsize=1, start_new_session=True
-        )
+            argv, stdout=subprocess.PIPE, stderr=None, text=True, bufsize=1, start_new_session=True,
+            preexec_fn=_end_with_parent(os.getpid()),
+        )  # fmt: skip
         threading.Thread(target=self._echo, name=f"nvmp-{name}-out", daemon=True).start()
 
     def _echo(self) -> None:
@@ -99,6 +122,7 @@ class Supervisor:
         self._stopping = threading.Event()
 
     def start(self) -> None:
+        self._hold_port()
         ports.check_port_free(self.args.host, self.args.port)
         core_argv = [*self.python, "core", "--link", self.link, *_forwarded(self.args, CORE_OPTIONS, CORE_FLAGS)]
         self.core = Child("real-time core", core_argv, "NVMP core")
@@ -107,6 +131,19 @@ class Supervisor:
             self.webs[index] = self._web(index)
         for web in self.webs.values():
             web.wait_ready()
+
+    def _hold_port(self) -> None:
+        """One `serve --workers` per port: the workers share the port with SO_REUSEPORT, so a
+        second server started on it before the first one's workers listen would pass the port
+        check and split the tabs between two classrooms. A lock file per port says it is taken."""
+        name = f"nvmp-serve-{self.args.host.replace(':', '_')}-{self.args.port}.lock"
+        self._port_lock = open(Path(tempfile.gettempdir()) / name, "a")  # noqa: SIM115 - held until exit
+        try:
+            fcntl.flock(self._port_lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            raise ports.PortBusyError(
+                f"cannot listen on {self.args.host}:{self.args.port}: another nvmp serve is starting or running there"
+            ) from exc
 
     def _web(self, index: int) -> Child:
         argv = [
@@ -175,6 +212,6 @@ def supervise(args: argparse.Namespace) -> int:
         status = 2
     finally:
         if stop_now.is_set():
-            print("nvmp: shutting down: the web workers, then the core", file=sys.stderr, flush=True)
+            print("nvmp: shutting down: the core parks, the workers complete recordings", file=sys.stderr, flush=True)
         supervisor.stop()
     return status

@@ -16,6 +16,9 @@ def check_port_free(host: str, port: int) -> None:
     """Fail clearly on a busy port: viser would silently move to the next free one."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as probe:
+        # As the server itself will bind: a port whose last connections are in TIME_WAIT (a server
+        # just stopped with tabs open) is free; on Linux one being listened on still is not.
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             probe.bind((host, port))
         except OSError as exc:
