@@ -35,7 +35,7 @@ from nvmp.web.joystick_panel import JoystickPanel
 from nvmp.web.network_panel import NetworkPanel
 from nvmp.web.plot_panel import ChartBudget, PlotPanel
 from nvmp.web.scene import OPTIONAL_PARTS, PlatformScene
-from nvmp.web.viser_adapter import forget_upload, guard_uploads, run_javascript
+from nvmp.web.viser_adapter import forget_upload, guard_uploads, run_javascript, show_value
 
 UPLOAD_LIMIT = 32 * 2**20  # bytes
 PANEL_HZ_INTERACTIVE = 2.0  # after the trainee's own input
@@ -295,15 +295,15 @@ class NumberBox:
             if not self.editing:
                 self._write(v)
 
+    # The server's writes skip the controls' callbacks (show_value): those ignore the server's own
+    # writes, and running them cost a task on viser's event loop per write.
     def _slide(self, v: float) -> None:
-        if self.slider.value != v:
-            self.slider.value = v
+        show_value(self.slider, v)
 
     def _write(self, v: float, force: bool = False) -> None:
         text = self.fmt(v)
         self.shown, self.edited = text, False
-        if force or self.text.value != text:
-            self.text.value = text
+        show_value(self.text, text, force)
 
 
 class TraineePanel:

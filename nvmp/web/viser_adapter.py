@@ -29,6 +29,7 @@ from collections.abc import Callable, Hashable, Iterator
 import numpy as np
 import viser
 import viser._gui_api
+import viser._gui_handles
 import viser._scene_api
 from viser import _messages
 from viser.infra import _infra
@@ -357,6 +358,21 @@ def reuse_port_while_starting() -> Iterator[None]:
             ws_server.serve = original
 
 
+def show_value(handle: viser.GuiInputHandle, value: object, force: bool = False) -> None:
+    """Set a control's value from the server without running its update callbacks.
+
+    viser's setter calls every update callback with `client=None`, and schedules each async one
+    onto its event loop (a cross-thread wake-up and a task per write); NVMP's callbacks ignore the
+    server's own writes, and a panel showing a ride's pose writes 12 values a second per tab:
+    measured, the largest GUI cost of a web worker at 60 tabs."""
+    impl = handle._impl
+    if impl.value == value and not force:
+        return
+    impl.gui_api._websock_interface.queue_message(_messages.GuiUpdateMessage(impl.uuid, {"value": value}))
+    impl.value = value
+    impl.update_timestamp = time.time()
+
+
 def check_internals() -> list[str]:
     """What of viser's internals this module uses has moved (empty: all there)."""
     problems = []
@@ -385,6 +401,13 @@ def check_internals() -> list[str]:
         for name in names:
             if not hasattr(owner, name):
                 problems.append(f"{owner.__module__}.{owner.__name__}.{name}")
+    impl = getattr(viser._gui_handles, "_GuiHandleState", None)
+    impl_fields = set(getattr(impl, "__dataclass_fields__", {}))
+    for name in ("value", "uuid", "gui_api", "update_timestamp", "update_cb", "is_button"):
+        if name not in impl_fields:
+            problems.append(f"viser._gui_handles._GuiHandleState.{name}")
+    if "_websock_interface" not in viser._gui_api.GuiApi.__init__.__code__.co_names:  # set in __init__
+        problems.append("viser._gui_api.GuiApi._websock_interface")
     if not has_run_javascript():
         problems.append("viser._messages.RunJavascriptMessage(source)")
     if not callable(getattr(viser._scene_api, "_encode_image_binary", None)):
