@@ -33,7 +33,7 @@ import viser
 from nvmp.core.platform import Platform
 from nvmp.core.scene_pose import leg_scales
 from nvmp.io.meshes import floor_height, leg_dimensions, unit_cylinder
-from nvmp.web.viser_adapter import queue_background, queue_node_update, solid_png
+from nvmp.web.viser_adapter import DirectPoses, queue_background, queue_node_update, solid_png
 
 BACKGROUND_BLUE = (38, 74, 128)  # the paper's default blue
 BACKGROUND_DANGER = (170, 24, 24)  # the paper's "danger" red
@@ -57,6 +57,7 @@ class PlatformScene:
 
     def __init__(self, client: viser.ClientHandle, platform: Platform, parts: dict[str, bytes]) -> None:
         self.client = client
+        self.direct: DirectPoses | None = None  # set by the server once the scene is built
         scene = client.scene
         self._scene = scene
         self._legs_color_state: bytes | None = None
@@ -119,6 +120,15 @@ class PlatformScene:
         self._frames[not visible].visible = False
         self._cabin = visible
 
+    def _queue(self, name: str, updates: dict) -> None:
+        """A per-frame pose update: straight to the tab's websocket when `direct` is ready, else
+        through viser's buffer."""
+        direct = self.direct
+        if direct is not None and direct.ready:
+            direct.add(name, updates)
+        else:
+            queue_node_update(self._scene, name, updates)
+
     def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
         """The frame's instance pose; a field equal (in float32) to what the node shows is left out."""
         position = position.astype(np.float32).reshape(1, 3)
@@ -131,7 +141,7 @@ class PlatformScene:
             updates["batched_wxyzs"] = wxyz
         if updates:
             self._frame_sent[name] = (position, wxyz)
-            queue_node_update(self._scene, name, updates)
+            self._queue(name, updates)
 
     def set_background(self, danger: bool) -> None:
         if danger != self._danger:
@@ -153,8 +163,7 @@ class PlatformScene:
         if moved:
             self._frame_pose = (frame_position, frame_wxyz)
             self._queue_frame(self._frames[self._cabin].name, frame_position, frame_wxyz)
-            queue_node_update(
-                self._scene,
+            self._queue(
                 "/legs",
                 {"batched_positions": leg_positions.astype(np.float32), "batched_wxyzs": leg_wxyzs.astype(np.float32)},
             )

@@ -43,6 +43,7 @@ from nvmp.web.gui import CAMERA_HOME, TraineePanel
 from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.scene import PlatformScene
 from nvmp.web.viser_adapter import (
+    DirectPoses,
     FrameSender,
     connection_done,
     install_inbound_limits,
@@ -187,11 +188,13 @@ class App:
     def _connect(self, client: viser.ClientHandle) -> None:
         session = tab_session(self.platform, self.ride, self.play, self.demo)
         scene = PlatformScene(client, self.platform, self.parts)
+        scene.direct = DirectPoses(self.server, client, client.scene)
         panel = TraineePanel(
             client, session, scene, lambda: self._summary, self.recordings, self.joystick,
             (self.network.sources, self.output), self.chart_budget, self.jobs,
         )  # fmt: skip
         panel.set_chart_view(self.charts)
+        scene.direct.armed()  # after everything the tab is first sent
         buffer = message_buffer(client)
         with self._views_lock:
             self._views[session.id] = View(client, session, scene, panel, buffer)
@@ -340,6 +343,7 @@ def push_frames(
                 report.danger,
                 report.moved,
             )
+            sender.direct(view.scene.direct)
             view.panel.refresh(report, now)
         except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
             print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)

@@ -26,13 +26,16 @@ import threading
 import time
 from collections.abc import Callable, Hashable, Iterator
 
+import msgspec
 import numpy as np
 import viser
 import viser._gui_api
 import viser._gui_handles
 import viser._scene_api
+import zstandard
 from viser import _messages
 from viser.infra import _infra
+from websockets.protocol import State
 
 # ---- inbound limits per connection ------------------------------------------------------------
 READ_RATE, READ_BURST = 1000.0, 2000.0  # websocket messages read per second (file parts included)
@@ -274,6 +277,91 @@ def connection_done(buffer: object) -> bool:
     return bool(buffer.done)
 
 
+# A tab whose socket holds more unsent bytes than this (it reads slowly, or not at all) gets no
+# direct pose frames until it catches up: its poses go through viser's buffer, where a newer update
+# of a node replaces an older one still queued, so nothing grows without bound.
+DIRECT_BACKLOG_BYTES = 64 * 1024
+_OPEN = State.OPEN
+
+
+class DirectPoses:
+    """One tab's per-frame pose updates written straight to its websocket, not through viser.
+
+    viser sends every message through a per-tab window loop on its event loop (a generator, a
+    task and a timed wait per window, the messages serialised field by field): measured, the
+    scene's two messages a frame are ~40 % of a web worker's CPU. Here they are serialised by
+    viser's own `as_serializable_dict` (stamped with the scene's owner, as `_queue_scene_message`
+    does), framed exactly as viser frames a window (bench/viser_wire.py reads both alike) and
+    written as one websocket message per frame from the event loop, between viser's own writes.
+    Used only once viser has sent the tab everything queued up to `armed()` (the nodes these
+    update exist then), while the connection is open and not backed up; otherwise `ready` is
+    False and the caller queues the updates the usual way."""
+
+    def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, scene: viser.SceneApi) -> None:
+        self._connection = server._websock_server._live_connections.get(client.client_id)
+        self._buffer = message_buffer(client)
+        self._client_id = client.client_id
+        self._owner = scene._owner_id
+        self._after = None  # viser must have sent up to this message id first
+        self._pending: list[object] = []
+
+    def armed(self) -> None:
+        """The tab's scene is built: direct frames may follow once viser has sent all of it."""
+        self._after = self._buffer.message_counter - 1
+
+    @property
+    def ready(self) -> bool:
+        c = self._connection
+        if c is None or self._after is None or c.protocol.state is not _OPEN:
+            return False
+        if self._buffer.generator_cursors.get(self._client_id, -1) < self._after:
+            return False
+        return c.transport is not None and c.transport.get_write_buffer_size() < DIRECT_BACKLOG_BYTES
+
+    def add(self, name: str, updates: dict) -> None:
+        message = _messages.SceneNodeUpdateMessage(name, updates)
+        message.owner = self._owner
+        self._pending.append(message)
+
+    def take(self, compressor: object) -> tuple[object, bytes] | None:
+        """(connection, the websocket frame of this frame's updates), or None if none."""
+        if not self._pending:
+            return None
+        messages, self._pending = self._pending, []
+        buffers: list[memoryview] = []
+        wire = tuple(m.as_serializable_dict(buffers) for m in messages)
+        inner = msgspec.msgpack.encode(
+            {
+                "messages": wire,
+                "timestampSec": time.perf_counter(),
+                "binaryBufferLengths": tuple(b.nbytes for b in buffers),
+            }
+        )
+        compressed = compressor.compress(inner)
+        parts: list = [len(inner).to_bytes(8, "little"), len(compressed).to_bytes(8, "little"), compressed]
+        _infra._append_aligned_buffers(parts, buffers, 16 + len(compressed))
+        return self._connection, _binary_frame(b"".join(parts))
+
+
+def _binary_frame(payload: bytes) -> bytes:
+    """One unmasked, unfragmented binary websocket frame (RFC 6455 5.2: a server never masks)."""
+    n = len(payload)
+    if n < 126:
+        head = bytes((0x82, n))
+    elif n < 1 << 16:
+        head = bytes((0x82, 126)) + n.to_bytes(2, "big")
+    else:
+        head = bytes((0x82, 127)) + n.to_bytes(8, "big")
+    return head + payload
+
+
+def _write_direct(frames: list[tuple[object, bytes]]) -> None:
+    for connection, data in frames:
+        # Checked again on the loop: a close frame may have gone out since the frame was made.
+        if connection.protocol.state is _OPEN and connection.transport is not None:
+            connection.transport.write(data)
+
+
 class FrameSender:
     """Queue every client's frame, then wake viser's event loop ONCE for all of them.
 
@@ -286,9 +374,17 @@ class FrameSender:
 
     def __init__(self) -> None:
         self._pending: list = []
+        self._direct: list[tuple[object, bytes]] = []
+        self._compressor = zstandard.ZstdCompressor(level=1)  # viser's level; this thread's alone
 
     def begin(self, buffer: object) -> None:
         buffer.atomic_start()
+
+    def direct(self, poses: DirectPoses | None) -> None:
+        """This tab's direct pose frame (if it has one this frame) goes out with the others."""
+        frame = poses.take(self._compressor) if poses is not None else None
+        if frame is not None:
+            self._direct.append(frame)
 
     def end(self, buffer: object) -> None:
         with buffer.buffer_lock:
@@ -299,13 +395,15 @@ class FrameSender:
         if not self._pending:
             return
         pending, self._pending = self._pending, []
+        direct, self._direct = self._direct, []
         try:
-            pending[0].event_loop.call_soon_threadsafe(_release, pending)
+            pending[0].event_loop.call_soon_threadsafe(_release, pending, direct)
         except RuntimeError:  # viser's loop already closed (shutting down)
             pass
 
 
-def _release(buffers: list) -> None:
+def _release(buffers: list, direct: list[tuple[object, bytes]]) -> None:
+    _write_direct(direct)
     for buffer in buffers:
         buffer.message_event.set()
         buffer.flush_event.set()

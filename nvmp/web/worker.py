@@ -34,7 +34,7 @@ from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.remote import RemoteJoystick, RemoteNetworkSource, RemoteOutput, RemoteSession
 from nvmp.web.scene import PlatformScene
 from nvmp.web.server import ServeError, View, open_viser, push_frames
-from nvmp.web.viser_adapter import FrameSender, install_inbound_limits, message_buffer
+from nvmp.web.viser_adapter import DirectPoses, FrameSender, install_inbound_limits, message_buffer
 
 ID_SPAN = 1_000_000  # session ids of worker k: k * ID_SPAN + 1, + 2, ...
 HEARTBEAT_S = 1.0  # how often a worker tells the core it is alive (see rt_core.WORKER_TIMEOUT_S)
@@ -119,11 +119,13 @@ class WebWorker:
         session = RemoteSession(self.link, self.platform, session_id, view)
         session.sources = self.sources
         scene = PlatformScene(client, self.platform, self.parts)
+        scene.direct = DirectPoses(self.server, client, client.scene)
         panel = TraineePanel(
             client, session, scene, lambda: self._summary, self.recordings, self.joystick,
             (list(self.sources.values()), self.output), self.chart_budget, self.jobs,
         )  # fmt: skip
         panel.set_chart_view(self.charts)
+        scene.direct.armed()  # after everything the tab is first sent
         with self._views_lock:
             self._views[session_id] = View(client, session, scene, panel, message_buffer(client))
             self._session_of_client[client.client_id] = session_id
