@@ -510,7 +510,19 @@ def check_internals() -> list[str]:
         problems.append("viser._messages.RunJavascriptMessage(source)")
     if not callable(getattr(viser._scene_api, "_encode_image_binary", None)):
         problems.append("viser._scene_api._encode_image_binary")
+    # DirectPoses: viser's window framing, the live connections, the buffer's cursors, the owner stamp.
+    if not callable(getattr(_infra, "_append_aligned_buffers", None)):
+        problems.append("viser.infra._infra._append_aligned_buffers")
+    if "_live_connections" not in _infra.WebsockServer.__init__.__code__.co_names:
+        problems.append("viser.infra._infra.WebsockServer._live_connections")
+    if "_owner_id" not in viser._scene_api.SceneApi.__init__.__code__.co_names:
+        problems.append("viser._scene_api.SceneApi._owner_id")
+    if "owner" not in getattr(_messages.SceneNodeUpdateMessage, "__dataclass_fields__", {}):
+        problems.append("viser._messages.SceneNodeUpdateMessage.owner")
     buffer_fields = set(getattr(_infra.AsyncMessageBuffer, "__dataclass_fields__", {}))
+    for name in ("message_counter", "generator_cursors"):
+        if name not in buffer_fields:
+            problems.append(f"viser.infra.AsyncMessageBuffer.{name}")
     for name in ("atomic_counter", "buffer_lock", "message_event", "flush_event", "event_loop", "done"):
         if name not in buffer_fields:
             problems.append(f"viser.infra.AsyncMessageBuffer.{name}")
