@@ -83,7 +83,7 @@ class PlatformScene:
         }
         self._cabin = True
         self._frame_pose: tuple[np.ndarray, np.ndarray] | None = None
-        self._frame_sent: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # node -> float32 pose it shows
+        self._frame_sent: dict[str, tuple[bytes, bytes]] = {}  # node -> the float32 pose it shows, as bytes
         labels = scene.add_frame("/labels", show_axes=False)
         self.optional["labels"] = labels
         for letter, a in zip(platform.letters, platform.base_joints, strict=True):
@@ -133,14 +133,16 @@ class PlatformScene:
         """The frame's instance pose; a field equal (in float32) to what the node shows is left out."""
         position = position.astype(np.float32).reshape(1, 3)
         wxyz = wxyz.astype(np.float32).reshape(1, 4)
+        # Compared as bytes: np.array_equal's checks cost more than the 28 bytes compared.
+        key = (position.tobytes(), wxyz.tobytes())
         sent = self._frame_sent.get(name)
         updates = {}
-        if sent is None or not np.array_equal(sent[0], position):
+        if sent is None or sent[0] != key[0]:
             updates["batched_positions"] = position
-        if sent is None or not np.array_equal(sent[1], wxyz):
+        if sent is None or sent[1] != key[1]:
             updates["batched_wxyzs"] = wxyz
         if updates:
-            self._frame_sent[name] = (position, wxyz)
+            self._frame_sent[name] = key
             self._queue(name, updates)
 
     def set_background(self, danger: bool) -> None:

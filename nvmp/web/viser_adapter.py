@@ -35,6 +35,7 @@ import viser._scene_api
 import zstandard
 from viser import _messages
 from viser.infra import _infra
+from viser.infra import _messages as _infra_messages
 from websockets.protocol import State
 
 # ---- inbound limits per connection ------------------------------------------------------------
@@ -319,9 +320,8 @@ class DirectPoses:
         return c.transport is not None and c.transport.get_write_buffer_size() < DIRECT_BACKLOG_BYTES
 
     def add(self, name: str, updates: dict) -> None:
-        message = _messages.SceneNodeUpdateMessage(name, updates)
-        message.owner = self._owner
-        self._pending.append(message)
+        """A SceneNodeUpdateMessage of numpy arrays (the poses), held for `take`."""
+        self._pending.append((name, updates))
 
     def take(self, compressor: object) -> tuple[object, bytes] | None:
         """(connection, the websocket frame of this frame's updates), or None if none."""
@@ -329,7 +329,16 @@ class DirectPoses:
             return None
         messages, self._pending = self._pending, []
         buffers: list[memoryview] = []
-        wire = tuple(m.as_serializable_dict(buffers) for m in messages)
+        wire = []
+        for name, updates in messages:
+            # What SceneNodeUpdateMessage.as_serializable_dict gives for numpy values (its wire
+            # fields, each array a placeholder for a binary buffer), without its generic walk of
+            # type hints: the test compares the two.
+            fields = {}
+            for key, array in updates.items():
+                fields[key] = {"__binary_index": len(buffers), "dtype": array.dtype.str}
+                buffers.append(np.ascontiguousarray(array).data)
+            wire.append({"name": name, "updates": fields, "owner": self._owner, "type": "SceneNodeUpdateMessage"})
         inner = msgspec.msgpack.encode(
             {
                 "messages": wire,
@@ -517,8 +526,8 @@ def check_internals() -> list[str]:
         problems.append("viser.infra._infra.WebsockServer._live_connections")
     if "_owner_id" not in viser._scene_api.SceneApi.__init__.__code__.co_names:
         problems.append("viser._scene_api.SceneApi._owner_id")
-    if "owner" not in getattr(_messages.SceneNodeUpdateMessage, "__dataclass_fields__", {}):
-        problems.append("viser._messages.SceneNodeUpdateMessage.owner")
+    if _infra_messages.wire_field_names(_messages.SceneNodeUpdateMessage) != ("name", "updates", "owner"):
+        problems.append("viser._messages.SceneNodeUpdateMessage wire fields (name, updates, owner)")
     buffer_fields = set(getattr(_infra.AsyncMessageBuffer, "__dataclass_fields__", {}))
     for name in ("message_counter", "generator_cursors"):
         if name not in buffer_fields:

@@ -74,7 +74,10 @@ def test_the_frame_is_the_one_viser_s_sender_would_write(app):
 
     poses = DirectPoses.__new__(DirectPoses)
     poses._pending, poses._owner, poses._connection = [], "owner-1", object()
-    arrays = {"batched_positions": np.arange(36, dtype=np.float32).reshape(12, 3)}
+    arrays = {
+        "batched_positions": np.arange(36, dtype=np.float32).reshape(12, 3),
+        "batched_wxyzs": np.linspace(-1, 1, 48, dtype=np.float32).reshape(12, 4),
+    }
     poses.add("/legs", dict(arrays))
     _, frame = poses.take(zstandard.ZstdCompressor(level=1))
     assert frame[0] == 0x82  # FIN, binary
@@ -84,9 +87,10 @@ def test_the_frame_is_the_one_viser_s_sender_would_write(app):
     messages, buffers = decode(payload)
     viser_side = _messages.SceneNodeUpdateMessage("/legs", dict(arrays))
     viser_side.owner = "owner-1"
-    expected = viser_side.as_serializable_dict([])
+    viser_buffers: list = []
+    expected = viser_side.as_serializable_dict(viser_buffers)
     assert messages == [msgspec.msgpack.decode(msgspec.msgpack.encode(expected))]
-    assert np.array_equal(np.frombuffer(buffers[0], dtype="<f4"), arrays["batched_positions"].ravel())
+    assert [bytes(b) for b in buffers] == [bytes(b) for b in viser_buffers]
 
 
 def test_a_tab_that_stops_reading_backs_up_only_its_own_socket(app):
