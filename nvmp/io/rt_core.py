@@ -37,6 +37,7 @@ from nvmp.sim.playback import Playback
 from nvmp.sim.session import Session, tab_session
 from nvmp.sim.session_view import FrameRows, SessionView, view_of
 from nvmp.sim.simulation import Simulation
+from nvmp.sim.telemetry import History
 from nvmp.sim.tick_loop import TickStats, print_summary, run_at
 
 RATE_HZ = 60.0
@@ -72,7 +73,7 @@ class RealtimeCore:
         self.platform, self.link_address = platform, link
         self.demo, self.ride, self.play = demo, ride, play
         self.stats_file, self.verbose = stats_file, verbose
-        self.simulation = Simulation(platform, RATE_HZ)
+        self.simulation = Simulation(platform, RATE_HZ, keep_history=False)
         self.stats = TickStats()
         self._summary: dict = {}
         self._lock = threading.Lock()
@@ -171,6 +172,7 @@ class RealtimeCore:
                 raise ValueError(f"session {session_id} exists")
             self._owner[session_id] = worker
         session = tab_session(self.platform, self.ride, self.play, self.demo, session_id)
+        session.history = History(seconds=1.0 / RATE_HZ)  # unused here: the worker keeps the tab's
         self.simulation.add(session)
         return self._view(session, time.perf_counter())
 

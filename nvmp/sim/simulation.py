@@ -64,8 +64,17 @@ class Simulation:
     `target_stages` run between gathering and the guard (the motion-cueing slot, see
     nvmp/sim/pipeline.py)."""
 
-    def __init__(self, platform: Platform, rate_hz: float = 60.0, target_stages: Sequence[TargetStage] = ()) -> None:
+    def __init__(
+        self,
+        platform: Platform,
+        rate_hz: float = 60.0,
+        target_stages: Sequence[TargetStage] = (),
+        keep_history: bool = True,
+    ) -> None:
         self.platform = platform
+        # Each session's 60 s chart history; the real-time core keeps none (its web workers keep
+        # their tabs' histories from the frames it sends them).
+        self.keep_history = keep_history
         self.dt = 1.0 / rate_hz
         self.target_stages = tuple(target_stages)
         self._sessions: dict[int, Session] = {}
@@ -204,7 +213,8 @@ class Simulation:
             s.pose, s.velocity = f.new_pose[i], f.new_velocity[i]
             s.last = report
             s.dof_rates = f.dof_rates[i]
-            s.history.append(s.sim_time, f.rows[i])
+            if self.keep_history:
+                s.history.append(s.sim_time, f.rows[i])
             s.advance()
             recorder = s.recorder
         if recorder is not None:
