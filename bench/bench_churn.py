@@ -81,22 +81,8 @@ from pathlib import Path
 
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
-import bench_serve as bs  # noqa: E402
-
-
-def _gone(name: str):
-    def missing(*_a: object, **_k: object) -> float:
-        raise NotImplementedError(f"bench_serve.{name} no longer exists; bench_churn does not use it")
-
-    return missing
-
-
-# bench_attack.py still imports three helpers bench_serve.py dropped in 15b3fcb (only its Bench.measure
-# uses them, which this script does not): put stand-ins on the module so that the import works.
-for _name in ("proc_cpu_seconds", "proc_mem_mb", "self_cpu_seconds"):
-    if not hasattr(bs, _name):
-        setattr(bs, _name, _gone(_name))
 import bench_attack as ba  # noqa: E402
+import bench_serve as bs  # noqa: E402
 
 DEFAULT_SERVER_CMD = bs.DEFAULT_SERVER_CMD  # .venv/bin/nvmp serve --host 127.0.0.1 --port {port} --demo --stats-file
 DEFAULT_WORKERS = 2

@@ -73,6 +73,7 @@ import contextlib
 import json
 import os
 import re
+import resource
 import shlex
 import signal
 import socket
@@ -351,6 +352,34 @@ def pid_cpu_seconds(pid: int) -> float:
         return (int(fields[11]) + int(fields[12])) / CLK_TCK
     except (OSError, IndexError, ValueError):
         return 0.0
+
+
+def _tree_pids(pid: int) -> list[int]:
+    procs = _scan_proc()
+    tree, frontier = [pid], [pid]
+    while frontier:
+        parent = frontier.pop()
+        children = [p for p, (ppid, _, _) in procs.items() if ppid == parent]
+        tree += children
+        frontier += children
+    return tree
+
+
+def proc_cpu_seconds(pid: int) -> float:
+    """utime + stime of pid and its descendants now, in seconds (bench_attack's measure)."""
+    return sum(pid_cpu_seconds(p) for p in _tree_pids(pid))
+
+
+def proc_mem_mb(pid: int) -> float | None:
+    """VmRSS of pid and its descendants, MB (None: the process is gone)."""
+    kib = [_status_kib(p, ("VmRSS",)).get("VmRSS") for p in _tree_pids(pid)]
+    kib = [k for k in kib if k is not None]
+    return sum(kib) / 1024 if kib else None
+
+
+def self_cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def machine_cpu_times() -> tuple[int, int]:
