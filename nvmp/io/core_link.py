@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import itertools
 import pickle
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +32,7 @@ FRAME_QUEUE = 120
 # float64 frames is ~134 MB. A peer's bigger message is dropped by ZeroMQ, unread.
 MAX_CALL_BYTES = 160 * 1024 * 1024
 CALL_TIMEOUT_S = 2.0  # a call the core does not answer within this fails (the tab is told)
+MAX_POSTED = 256  # posts awaiting an answer at most (one per frame: ~4 s of them)
 
 ALLOWED = {
     ("numpy", "dtype"),
@@ -184,6 +186,15 @@ class WorkerLink:
         self._urgent = self._context.socket(zmq.DEALER)
         self._urgent.setsockopt(zmq.LINGER, 0)
         self._urgent.connect(calls)
+        # Posts: calls whose answers are taken by the frame reader (`frame`), so the tabs' inputs
+        # never wait for the core on any thread (the reader posts them once per frame).
+        self._post = self._context.socket(zmq.DEALER)
+        self._post.setsockopt(zmq.LINGER, 0)
+        self._post.connect(calls)
+        self._posted: dict[bytes, Callable[[object], None]] = {}
+        self._poller = zmq.Poller()
+        self._poller.register(self._sub, zmq.POLLIN)
+        self._poller.register(self._post, zmq.POLLIN)
         self._call_lock = threading.Lock()
         self._urgent_lock = threading.Lock()
         self._ids = itertools.count(1)
@@ -215,14 +226,41 @@ class WorkerLink:
             return answer[1]
         raise _ERRORS.get(answer[1], LinkError)(answer[2])
 
+    def post(self, target: object, method: str, *args: object, on_answer: Callable[[object], None]) -> None:
+        """Send a call without waiting: `on_answer(result)` runs in `frame` when it comes (reader
+        thread only; an error answer is printed, a call never answered is forgotten)."""
+        request = b"%d" % next(self._ids)
+        if len(self._posted) >= MAX_POSTED:  # the core is gone or far behind: forget the oldest
+            self._posted.pop(next(iter(self._posted)))
+        self._posted[request] = on_answer
+        self._post.send_multipart([request, dumps((self.worker, target, method, args))])
+
     def frame(self, timeout: float) -> object | None:
-        """The next frame message, or None after `timeout` s (reader thread only)."""
-        if not self._sub.poll(int(timeout * 1000)):
+        """The next frame message, or None after `timeout` s; answers to posts that arrived
+        meanwhile are handed to their callbacks first (reader thread only)."""
+        events = dict(self._poller.poll(int(timeout * 1000)))
+        if self._post in events:
+            self._answers()
+        if self._sub not in events:
             return None
         _topic, payload = self._sub.recv_multipart()
         return loads(payload)
 
+    def _answers(self) -> None:
+        while True:
+            try:
+                request, payload = self._post.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            callback = self._posted.pop(request, None)
+            answer = loads(payload)
+            if answer[0] != "ok":
+                print(f"nvmp web: the core refused a post: {answer[1]}: {answer[2]}", file=sys.stderr)
+            elif callback is not None:
+                callback(answer[1])
+
     def close(self) -> None:
+        self._post.close()
         self._urgent.close()
         self._dealer.close()
         self._sub.close()

@@ -48,7 +48,7 @@ STATUS_EVERY_S = 0.5  # how often workers get the network roles' status
 # What a worker may call on one of its sessions; each answer is the session's fresh view.
 SESSION_CALLS = frozenset(
     {
-        "press", "set_dof", "proceed_to_neutral", "park", "set_machine_state", "set_scaling", "set_setting",
+        "proceed_to_neutral", "park", "set_machine_state", "set_scaling", "set_setting",
         "set_joystick_mapping", "joystick_button", "unfollow_network", "ride", "view",
     }
 )  # fmt: skip
@@ -81,6 +81,7 @@ class RealtimeCore:
         self._workers: dict[int, float] = {}  # worker index -> when it was last heard
         self._events: dict[int, list[tuple]] = {}  # worker index -> events for its next frame
         self._sent: dict[int, SessionView] = {}  # session id -> the view last sent
+        self._applied: dict[int, int] = {}  # session id -> the number of the last input applied
         self._last_status = 0.0
         self._started = self._last_print = time.perf_counter()
         self._stop = threading.Event()
@@ -118,16 +119,52 @@ class RealtimeCore:
         if call.target == "output":
             return self._output_call(call)
         session = self._session(call.worker, call.target)
+        if len(call.args) < 2:
+            raise ValueError("a session call is (inputs, their last number, *arguments)")
+        self._apply_inputs(session, call.args[0], call.args[1])
+        args = call.args[2:]
         if call.method == "follow_network":
-            self._follow(session, str(call.args[0]))
+            self._follow(session, str(args[0]))
         elif call.method == "load_ride":
-            self._load_ride(session, *call.args)
+            self._load_ride(session, *args)
         elif call.method in SESSION_CALLS:
             if call.method != "view":
-                getattr(session, call.method)(*call.args)
+                getattr(session, call.method)(*args)
         else:
             raise ValueError(f"no such session call: {call.method!r}")
         return self._view(session, now)
+
+    def _apply_inputs(self, session: Session, ops: object, upto: object) -> None:
+        """A tab's slider moves and hotkeys, in order; one numbered at or below what this session
+        has applied already (a batch overtaken by an action) is dropped."""
+        applied = self._applied.get(session.id, 0)
+        for op in ops if isinstance(ops, list) else ():
+            kind, dof, value, seq = op
+            if not isinstance(seq, int) or seq <= applied or not (isinstance(dof, int) and 0 <= dof < 6):
+                continue
+            if kind == "set_dof":
+                session.set_dof(dof, float(value))
+            elif kind == "press" and value in (1, -1):
+                session.press(dof, value)
+            else:
+                raise ValueError(f"no such input: {kind!r}")
+            applied = seq
+        if isinstance(upto, int):
+            applied = max(applied, upto)
+        self._applied[session.id] = applied
+
+    def _inputs(self, worker: int, batch: object) -> dict[int, tuple[SessionView, int]]:
+        """One frame's inputs of a worker's tabs: [(session id, inputs, last number), ...]."""
+        now, views = time.perf_counter(), {}
+        for sid, ops, upto in batch if isinstance(batch, list) else ():
+            try:
+                session = self._session(worker, sid)
+                self._apply_inputs(session, ops, upto)
+            except (KeyError, ValueError, TypeError) as exc:  # that tab's bad input, or it closed
+                print(f"nvmp core: inputs of session {sid!r} refused: {exc}", file=sys.stderr)
+                continue
+            views[sid] = (self._view(session, now), upto)
+        return views
 
     def _core_call(self, call: Call) -> object:
         method, args = call.method, call.args
@@ -138,6 +175,8 @@ class RealtimeCore:
             return self._hello()
         if method == "heartbeat":
             return None
+        if method == "inputs":
+            return self._inputs(call.worker, args[0] if args else None)
         if method == "open":
             return self._open(call.worker, int(args[0]))
         if method == "close":
@@ -182,6 +221,7 @@ class RealtimeCore:
                 return
             self._owner.pop(session_id, None)
             self._sent.pop(session_id, None)
+            self._applied.pop(session_id, None)
         session = self.simulation.get(session_id)
         self.simulation.remove(session_id)
         if session is None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvmp.core.limits import clamp_dofs
 from nvmp.core.platform import Platform
 from nvmp.formats.joystick_device import DeviceInfo, DeviceState
 from nvmp.formats.joystick_mapping import Mapping
@@ -42,6 +43,13 @@ class RemoteSession:
         self.notices: list[str] = []
         self.sources: dict[str, RemoteNetworkSource] = {}  # by label, set by the worker
         self._missed = 0  # frames this tab's recording missed (the worker fell behind)
+        # Slider moves and hotkeys wait here, the latest value of a DOF replacing an older one,
+        # until the frame reader posts them (once a frame) or an action takes them along: a
+        # flooding tab costs the core one small batch a frame, and no thread waits for the core.
+        self._input_lock = threading.Lock()
+        self._ops: list[list] = []  # [op, dof, value or direction, seq]
+        self._seq = 0  # inputs are numbered; the core drops one older than what it applied
+        self._overlay: dict[int, tuple[float, int]] = {}  # dof -> (target shown meanwhile, seq)
         self._apply(view)
 
     # ---- reads, from the newest view -----------------------------------------------------------
@@ -66,7 +74,14 @@ class RemoteSession:
 
     @property
     def target(self) -> np.ndarray:
-        return self._view.target
+        """The core's target, with the inputs not yet applied there laid over it."""
+        target, overlay = self._view.target, self._overlay
+        if not overlay:
+            return target
+        target = target.copy()
+        for dof, (value, _) in list(overlay.items()):
+            target[dof] = value
+        return target
 
     @property
     def settings(self) -> Settings:
@@ -99,16 +114,49 @@ class RemoteSession:
 
     # ---- actions, one call each ----------------------------------------------------------------
     def _call(self, method: str, *args: object) -> None:
-        self._apply(self.link.call(self.id, method, *args))
+        """One action, answered with the fresh view; the inputs waiting go first, in order."""
+        ops, upto = self.take_inputs()
+        view = self.link.call(self.id, method, ops, upto, *args)
+        self.inputs_applied(view, upto)
 
     def refresh_view(self) -> None:
         self._call("view")
 
     def press(self, dof: int, direction: int) -> None:
-        self._call("press", int(dof), int(direction))
+        dof, direction = int(dof), 1 if direction > 0 else -1
+        step = self.settings.step_rad if dof < 3 else self.settings.step_m
+        shown = self.target.copy()
+        shown[dof] += direction * step
+        with self._input_lock:
+            self._seq += 1
+            self._ops.append(["press", dof, direction, self._seq])
+            self._overlay[dof] = (float(clamp_dofs(self.platform, shown)[dof]), self._seq)
 
     def set_dof(self, dof: int, value: float) -> None:
-        self._call("set_dof", int(dof), float(value))
+        dof, value = int(dof), float(value)
+        if not np.isfinite(value):
+            return
+        with self._input_lock:
+            self._seq += 1
+            last = self._ops[-1] if self._ops else None
+            if last is not None and last[0] == "set_dof" and last[1] == dof:
+                last[2], last[3] = value, self._seq  # a newer position of the same DOF replaces it
+            else:
+                self._ops.append(["set_dof", dof, value, self._seq])
+            self._overlay[dof] = (value, self._seq)
+
+    def take_inputs(self) -> tuple[list[list], int]:
+        """The inputs waiting (emptied) and the number of the newest one given so far."""
+        with self._input_lock:
+            ops, self._ops = self._ops, []
+            return ops, self._seq
+
+    def inputs_applied(self, view: SessionView, upto: int) -> None:
+        """The core's view after it applied the inputs up to number `upto`."""
+        self._apply(view)
+        with self._input_lock:
+            for dof in [d for d, (_, seq) in self._overlay.items() if seq <= upto]:
+                del self._overlay[dof]
 
     def proceed_to_neutral(self) -> None:
         self._call("proceed_to_neutral")

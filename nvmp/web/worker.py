@@ -190,8 +190,27 @@ class WebWorker:
             if view is not None:
                 view.session.take_frame(float(rows.times[i]), reports[i], missed)
         if show:
+            self._post_inputs(views)
             self.chart_budget.new_tick()
             push_frames(views, ids, message["scene"], reports, time.perf_counter(), tick, self._sender)
+
+    def _post_inputs(self, views: dict[int, View]) -> None:
+        """This frame's slider moves and hotkeys of every tab, in one post to the core."""
+        batch = []
+        for sid, view in views.items():
+            ops, upto = view.session.take_inputs()
+            if ops:
+                batch.append((sid, ops, upto))
+        if batch:
+            self.link.post("core", "inputs", batch, on_answer=self._inputs_applied)
+
+    def _inputs_applied(self, views: dict) -> None:
+        with self._views_lock:
+            mine = dict(self._views)
+        for sid, (session_view, upto) in views.items():
+            view = mine.get(sid)
+            if view is not None:
+                view.session.inputs_applied(session_view, upto)
 
     def _take_status(self, status: dict) -> None:
         self._summary = status.get("stats") or self._summary

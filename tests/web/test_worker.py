@@ -185,3 +185,40 @@ def test_a_call_to_a_core_that_is_not_there_fails_within_its_timeout(tmp_path):
         assert 0.25 < time.monotonic() - start < 1.5
     finally:
         lonely.close()
+
+
+def test_a_slider_flood_reaches_the_core_as_one_batch_a_frame_and_the_latest_wins(core, worker, monkeypatch):
+    flooder, fview = open_tab(worker)
+    watcher, _ = open_tab(worker)
+    try:
+        s = wait_for(lambda: core_session(core, fview.session.id), what="the session")
+        batches = []
+        real = core._inputs
+        monkeypatch.setattr(core, "_inputs", lambda w, b: (batches.append(len(b)), real(w, b))[1])
+        slider = handle_uuid(fview.panel.sliders[ROLL])
+        ticks, frames, start = core.stats.ticks, watcher.frames, time.monotonic()
+        values = np.linspace(-0.3, 0.3, 3000)
+        for v in values:
+            flooder.send({"type": "GuiUpdateMessage", "uuid": slider, "updates": {"value": float(v)}})
+        wait_for(lambda: s.target[ROLL] == pytest.approx(float(values[-1])), what="the last value in the core")
+        elapsed = time.monotonic() - start
+        ticks = core.stats.ticks - ticks
+        assert len(batches) <= ticks + 2  # at most one post per frame, whatever the flood
+        assert watcher.frames - frames >= 0.6 * 60 * elapsed  # the other tab kept its frames coming
+    finally:
+        flooder.close()
+        watcher.close()
+
+
+def test_an_action_after_a_slider_move_is_applied_after_it(core, worker):
+    tab, view = open_tab(worker)
+    try:
+        s = wait_for(lambda: core_session(core, view.session.id), what="the session")
+        wait_for(lambda: s.phase.name == "NORMAL", timeout=30, what="the rise")
+        view.session.set_dof(ROLL, 0.2)  # waits for the next frame's post...
+        view.session.park()  # ...but the park takes it along, first
+        assert s.phase.name != "NORMAL" and view.session.target[ROLL] == pytest.approx(0.0)
+        time.sleep(0.3)  # a post overtaken by the park would be dropped, not applied after it
+        assert s.phase.name != "NORMAL" and s.target[ROLL] == pytest.approx(0.0)
+    finally:
+        tab.close()
