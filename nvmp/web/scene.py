@@ -58,6 +58,7 @@ class PlatformScene:
     def __init__(self, client: viser.ClientHandle, platform: Platform, parts: dict[str, bytes]) -> None:
         self.client = client
         self.direct: DirectPoses | None = None  # set by the server once the scene is built
+        self._direct_now = False
         scene = client.scene
         self._scene = scene
         self._legs_color_state: bytes | None = None
@@ -115,21 +116,21 @@ class PlatformScene:
             return
         # Bring the frame about to appear to the current pose first, then swap.
         if self._frame_pose is not None:
-            self._queue_frame(self._frames[visible].name, *self._frame_pose)
+            self._queue_frame(self._frames[visible].name, *self._frame_pose, via_viser=True)  # a GUI thread
         self._frames[visible].visible = True
         self._frames[not visible].visible = False
         self._cabin = visible
 
-    def _queue(self, name: str, updates: dict) -> None:
+    def _queue(self, name: str, updates: dict, via_viser: bool = False) -> None:
         """A per-frame pose update: straight to the tab's websocket when `direct` is ready, else
         through viser's buffer."""
         direct = self.direct
-        if direct is not None and direct.ready:
+        if direct is not None and self._direct_now and not via_viser and direct.ready:
             direct.add(name, updates)
         else:
             queue_node_update(self._scene, name, updates)
 
-    def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
+    def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray, via_viser: bool = False) -> None:
         """The frame's instance pose; a field equal (in float32) to what the node shows is left out."""
         position = position.astype(np.float32).reshape(1, 3)
         wxyz = wxyz.astype(np.float32).reshape(1, 4)
@@ -143,7 +144,7 @@ class PlatformScene:
             updates["batched_wxyzs"] = wxyz
         if updates:
             self._frame_sent[name] = key
-            self._queue(name, updates)
+            self._queue(name, updates, via_viser)
 
     def set_background(self, danger: bool) -> None:
         if danger != self._danger:
@@ -160,8 +161,10 @@ class PlatformScene:
         red_legs: np.ndarray | None,
         danger: bool,
         moved: bool,
+        direct: bool = True,
     ) -> None:
         """Queue this frame's messages (the caller wraps all clients' updates in client.atomic())."""
+        self._direct_now = direct  # False: this frame's poses go with the GUI messages queued
         if moved:
             self._frame_pose = (frame_position, frame_wxyz)
             self._queue_frame(self._frames[self._cabin].name, frame_position, frame_wxyz)
