@@ -118,7 +118,9 @@ def test_one_moving_tab_with_its_corner_chart_stays_within_the_per_tab_budget(de
     assert n["scene"] <= 2 * n["poses"] + 2 * seconds, n
     # The GUI at the rate a person reads it: the Status window once a second (one message), the
     # six DOF inputs (thumb and box) following the demo once a second; the chart at CHART_HZ.
-    assert rate["gui"] <= 16, rate
+    # 13 a refresh, and a 5 s window holds 5 or 6 refreshes: at most 15.6 a second, plus the odd
+    # ride or machine-state value (a CI run measured 16.2, so 16 was too tight).
+    assert rate["gui"] <= 18, rate
     assert rate["chart"] <= CHART_HZ + 0.5, rate
     assert n["other"] <= 2, n
     # Each chart update: float32 arrays of at most MAX_POINTS samples (the DOF chart has 13).
