@@ -58,7 +58,6 @@ class PlatformScene:
     def __init__(self, client: viser.ClientHandle, platform: Platform, parts: dict[str, bytes]) -> None:
         self.client = client
         self.direct: DirectPoses | None = None  # set by the server once the scene is built
-        self._direct_now = False
         scene = client.scene
         self._scene = scene
         self._legs_color_state: bytes | None = None
@@ -125,10 +124,12 @@ class PlatformScene:
         """A per-frame pose update: straight to the tab's websocket when `direct` is ready, else
         through viser's buffer."""
         direct = self.direct
-        if direct is not None and self._direct_now and not via_viser and direct.ready:
+        if direct is not None and not via_viser and direct.ready:
             direct.add(name, updates)
         else:
             queue_node_update(self._scene, name, updates)
+            if direct is not None:
+                direct.armed()  # no direct pose may overtake this one while viser has not sent it
 
     def _queue_frame(self, name: str, position: np.ndarray, wxyz: np.ndarray, via_viser: bool = False) -> None:
         """The frame's instance pose; a field equal (in float32) to what the node shows is left out."""
@@ -161,10 +162,8 @@ class PlatformScene:
         red_legs: np.ndarray | None,
         danger: bool,
         moved: bool,
-        direct: bool = True,
     ) -> None:
         """Queue this frame's messages (the caller wraps all clients' updates in client.atomic())."""
-        self._direct_now = direct  # False: this frame's poses go with the GUI messages queued
         if moved:
             self._frame_pose = (frame_position, frame_wxyz)
             self._queue_frame(self._frames[self._cabin].name, frame_position, frame_wxyz)

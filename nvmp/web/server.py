@@ -334,10 +334,6 @@ def push_frames(
             continue
         sender.begin(view.buffer)
         try:
-            # The panel first: if it queued GUI messages this tick, the poses join them in viser's
-            # window, so the tab still gets one websocket message a frame; else they go direct.
-            queued = view.buffer.message_counter
-            view.panel.refresh(report, now)
             view.scene.update(
                 scene.frame_position[i],
                 scene.frame_wxyz[i],
@@ -346,9 +342,9 @@ def push_frames(
                 report.out_of_range if view.session.settings.color_coding else None,
                 report.danger,
                 report.moved,
-                direct=view.buffer.message_counter == queued,
             )
             sender.direct(view.scene.direct)
+            view.panel.refresh(report, now)
         except Exception as exc:  # a tab closing mid-frame: drop it, keep the others going
             print(f"nvmp: dropping a trainee's frame: {exc!r}", file=sys.stderr)
         finally:

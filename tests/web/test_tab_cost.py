@@ -110,9 +110,10 @@ def test_one_moving_tab_with_its_corner_chart_stays_within_the_per_tab_budget(de
     assert n["poses"] > 60 and n["charts"] >= 2, n  # it moved and charted (loose: a busy machine)
     # Bytes: within the target with room to spare (measured ~66 KiB/s at 60 frames/s).
     assert rate["bytes"] <= 0.95 * BYTES_PER_S_TARGET, rate
-    # One websocket message per frame per tab: the poses straight to the socket, or with the GUI
-    # messages of a tick that has any, in viser's window (server.push_frames).
-    assert rate["ws"] <= FRAME_HZ + 2, rate
+    # Websocket messages: one per frame with its poses (viser_adapter.DirectPoses), and one for
+    # the GUI messages of a tick that has any (the Status window, the DOF inputs, the chart: at
+    # most CHART_HZ + 3 ticks a second).
+    assert rate["ws"] <= FRAME_HZ + CHART_HZ + 3 + 2, rate
     # The scene: two messages per moving frame (the flying frame and the legs; viser 1.1.1 has
     # no fewer, see nvmp/web/scene.py), plus a colour change or background flip now and then.
     assert n["scene"] <= 2 * n["poses"] + 2 * seconds, n
