@@ -25,7 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from nvmp.io import ports
-from nvmp.io.ports import lan_addresses
+from nvmp.io.ports import lan_addresses, url_of
 from nvmp.io.signals import SHUTDOWN_SIGNALS
 
 PR_SET_PDEATHSIG = 1  # prctl(2)
@@ -201,7 +201,7 @@ def supervise(args: argparse.Namespace) -> int:
     status = 0
     try:
         supervisor.start()
-        url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '') else args.host}:{args.port}"
+        url = url_of(args.host, args.port)
         print(f"NVMP: open {url} in a browser (one tab per trainee); {args.workers} web worker(s)", flush=True)
         if args.host in ("0.0.0.0", ""):
             for address in lan_addresses():

@@ -27,6 +27,11 @@ def check_port_free(host: str, port: int) -> None:
             ) from exc
 
 
+def url_of(host: str, port: int) -> str:
+    """Where a browser on this machine opens a server listening on host:port."""
+    return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{port}"
+
+
 def lan_addresses() -> list[str]:
     """IPv4 addresses of this machine that other machines on the LAN can reach."""
     found: set[str] = set()

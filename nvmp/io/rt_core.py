@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import json
 import os
 import sys
 import threading
@@ -38,7 +37,7 @@ from nvmp.sim.session import Session, tab_session
 from nvmp.sim.session_view import FrameRows, SessionView, view_of
 from nvmp.sim.simulation import Simulation
 from nvmp.sim.telemetry import History
-from nvmp.sim.tick_loop import TickStats, print_summary, run_at
+from nvmp.sim.tick_loop import TickStats, print_summary, run_at, stats_document
 
 RATE_HZ = 60.0
 WORKER_TIMEOUT_S = 5.0  # a worker silent this long (no call, no heartbeat) has died: its sessions go
@@ -420,23 +419,6 @@ class RealtimeCore:
         finally:
             if self.joystick is not None:
                 self.joystick.stop()
-
-
-def stats_document(summary: dict, uptime_s: float, faults: int) -> str:
-    """The --stats-file JSON: the loop's rolling figures (see tick_loop.TickStats)."""
-    s = summary
-    return json.dumps(
-        {
-            "ticks": s.get("ticks", 0),
-            "sessions": s.get("sessions", 0),
-            "rate_hz": s.get("rate_hz", 0.0),
-            "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
-            "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
-            "uptime_s": uptime_s,
-            "pid": os.getpid(),
-            "faults": faults,
-        }
-    )
 
 
 def run_core(platform: Platform, link: str, **options: object) -> int:

@@ -88,3 +88,23 @@ class Recorder:
                 os.fsync(self._file.fileno())
                 self._file.close()
         return self.path
+
+
+def record_frame(holder: object, recorder: Recorder, dofs: np.ndarray) -> None:
+    """Append a frame to the recording `holder` (a session: `lock`, `recorder`, `notices`) has
+    going; a failing disk stops it with a notice, never the loop.
+
+    Called outside the holder's lock: a slow disk's write must not hold up the GUI callbacks
+    that take that lock (some run on viser's event loop, which every tab shares)."""
+    try:
+        recorder.add(dofs)
+    except (OSError, ValueError) as exc:
+        with holder.lock:
+            if holder.recorder is not recorder:
+                return  # stopped meanwhile (Stop recording, a tab closing): nothing lost, nothing to say
+            holder.recorder = None
+            holder.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
+        try:
+            recorder.stop()
+        except (OSError, ValueError):
+            pass

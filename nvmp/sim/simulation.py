@@ -23,6 +23,7 @@ from nvmp.core.platform import Platform
 from nvmp.core.scene_pose import ScenePose
 from nvmp.sim.park import RETURN_SPEED, Phase, on_base_phase
 from nvmp.sim.pipeline import Frame, Gathered, TargetStage, run_frame
+from nvmp.sim.recorder import record_frame
 from nvmp.sim.session import FrameReport, Session
 from nvmp.sim.sources import KeyboardSource, Source
 
@@ -218,7 +219,7 @@ class Simulation:
             s.advance()
             recorder = s.recorder
         if recorder is not None:
-            self._record(s, recorder, f.shown[i])
+            record_frame(s, recorder, f.shown[i])
         return report
 
     def _broken_input(self, s: Session, broken: bool) -> None:
@@ -228,25 +229,6 @@ class Simulation:
             if isinstance(s.source, KeyboardSource) and not np.isfinite(s.source.target()).all():
                 s.source.set(clamp_dofs(self.platform, s.pose), RETURN_SPEED)  # the keyboard's own: held
             s.notices.append(f"the {s.machine_state} input gave a pose that is not a finite number; holding")
-
-    @staticmethod
-    def _record(session: Session, recorder: object, dofs: np.ndarray) -> None:
-        """Append a frame to the session's recording; a failing disk stops it, never the loop.
-
-        Called outside the session's lock: a slow disk's write must not hold up the GUI
-        callbacks that take that lock (some run on viser's event loop, which every tab shares)."""
-        try:
-            recorder.add(dofs)
-        except (OSError, ValueError) as exc:
-            with session.lock:
-                if session.recorder is not recorder:
-                    return  # stopped meanwhile (Stop recording, a tab closing): nothing lost, nothing to say
-                session.recorder = None
-                session.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
-            try:
-                recorder.stop()
-            except (OSError, ValueError):
-                pass
 
     # ---- containment ---------------------------------------------------------------------------
     def _contained(self, s: Session, stage: str, fn: Callable, *args: object) -> object | None:

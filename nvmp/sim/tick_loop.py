@@ -8,6 +8,8 @@ resynchronises instead of bursting to catch up.
 from __future__ import annotations
 
 import collections
+import json
+import os
 import sys
 import threading
 import time
@@ -92,4 +94,21 @@ def print_summary(s: dict) -> None:
         f"{s.get('work_ms_p50', 0):.2f} ms p99 {s.get('work_ms_p99', 0):.2f} ms, "
         f"tick lateness p99 {s.get('lateness_ms_p99', 0):.2f} ms",
         flush=True,
+    )
+
+
+def stats_document(summary: dict, uptime_s: float, faults: int) -> str:
+    """The --stats-file JSON: the loop's rolling figures (see tick_loop.TickStats)."""
+    s = summary
+    return json.dumps(
+        {
+            "ticks": s.get("ticks", 0),
+            "sessions": s.get("sessions", 0),
+            "rate_hz": s.get("rate_hz", 0.0),
+            "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
+            "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
+            "uptime_s": uptime_s,
+            "pid": os.getpid(),
+            "faults": faults,
+        }
     )

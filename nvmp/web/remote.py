@@ -25,6 +25,7 @@ from nvmp.formats.joystick_device import DeviceInfo, DeviceState
 from nvmp.formats.joystick_mapping import Mapping
 from nvmp.io.core_link import WorkerLink
 from nvmp.sim.park import Phase
+from nvmp.sim.recorder import record_frame
 from nvmp.sim.session import FrameReport, Settings
 from nvmp.sim.session_view import PlaybackView, SessionView, StickView
 from nvmp.sim.sources import MachineState
@@ -200,20 +201,8 @@ class RemoteSession:
             recorder = self.recorder
             if recorder is not None and missed:
                 self._missed += missed
-        if recorder is None:
-            return
-        try:
-            recorder.add(report.dofs)
-        except (OSError, ValueError) as exc:
-            with self.lock:
-                if self.recorder is not recorder:
-                    return
-                self.recorder = None
-                self.notices.append(f"recording stopped: {exc}; frames so far are in {recorder.path}")
-            try:
-                recorder.stop()
-            except (OSError, ValueError):
-                pass
+        if recorder is not None:
+            record_frame(self, recorder, report.dofs)
 
     def start_recording(self, recorder: object) -> None:
         with self.lock:

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import json
-import os
 import sys
 import threading
 import time
@@ -33,12 +31,12 @@ from nvmp.io.jobs import JobPool
 from nvmp.io.joystick import JoystickService, pygame_backend
 from nvmp.io.meshes import MESH_ROOT, load_or_build, slug
 from nvmp.io.network import NetworkRoles
-from nvmp.io.ports import lan_addresses
+from nvmp.io.ports import lan_addresses, url_of
 from nvmp.io.signals import SHUTDOWN_SIGNALS, Shutdown, ShutdownSignals  # noqa: F401 - tests
 from nvmp.sim.moog_base import ENGAGE_DELAY, WATCHDOG_S
 from nvmp.sim.session import FrameReport, Session, tab_session
 from nvmp.sim.simulation import Simulation
-from nvmp.sim.tick_loop import STATS_WINDOW, TickStats, print_summary, run_at  # noqa: F401 - STATS_WINDOW: tests
+from nvmp.sim.tick_loop import STATS_WINDOW, TickStats, print_summary, run_at, stats_document  # noqa: F401 - STATS_WINDOW: tests
 from nvmp.web.gui import CAMERA_HOME, TraineePanel
 from nvmp.web.plot_panel import ChartBudget
 from nvmp.web.scene import PlatformScene
@@ -182,7 +180,7 @@ class App:
 
     @property
     def url(self) -> str:
-        return f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '') else self.host}:{self.port}"
+        return url_of(self.host, self.port)
 
     # ---- sessions --------------------------------------------------------------------------
     def _connect(self, client: viser.ClientHandle) -> None:
@@ -272,22 +270,9 @@ class App:
         return len(result.sessions)
 
     def _write_stats(self) -> None:
-        if self.stats_file is None:
-            return
-        s = self._summary
-        data = json.dumps(
-            {
-                "ticks": s.get("ticks", 0),
-                "sessions": s.get("sessions", 0),
-                "rate_hz": s.get("rate_hz", 0.0),
-                "tick_lateness_ms": {k: s.get(f"lateness_ms_{k}", 0.0) for k in ("p50", "p99", "max")},
-                "tick_work_ms": {k: s.get(f"work_ms_{k}", 0.0) for k in ("p50", "p99")},
-                "uptime_s": time.perf_counter() - self._started,
-                "pid": os.getpid(),
-                "faults": self.simulation.faults,
-            }
-        )
-        write_atomically(self.stats_file, data)
+        if self.stats_file is not None:
+            document = stats_document(self._summary, time.perf_counter() - self._started, self.simulation.faults)
+            write_atomically(self.stats_file, document)
 
     def stop(self, park_timeout: float = EXIT_PARK_WAIT_S, hold: Callable = contextlib.nullcontext) -> None:
         """Shut down: the first PARK to an engaged motion base at once, then every recording

@@ -28,6 +28,7 @@ from nvmp.io.core_link import LinkError, WorkerLink
 from nvmp.io.heap import give_back_memory, keep_large_blocks_separate
 from nvmp.io.jobs import JobPool
 from nvmp.io.meshes import MESH_ROOT, load_or_build, slug
+from nvmp.io.ports import url_of
 from nvmp.io.signals import Shutdown, ShutdownSignals
 from nvmp.web.gui import TraineePanel
 from nvmp.web.plot_panel import ChartBudget
@@ -100,7 +101,7 @@ class WebWorker:
 
     @property
     def url(self) -> str:
-        return f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '') else self.host}:{self.port}"
+        return url_of(self.host, self.port)
 
     @property
     def views(self) -> list[View]:

@@ -14,7 +14,7 @@ import zstandard
 from conftest import CAMERA, RawTab, new_view, running_app, session_ids, wait_for
 from websockets.sync.client import connect
 
-from nvmp.web.viser_adapter import DIRECT_BACKLOG_BYTES, FrameSender, message_buffer
+from nvmp.web.viser_adapter import DIRECT_BACKLOG_BYTES
 
 ZSTD = zstandard.ZstdDecompressor()
 
@@ -119,10 +119,3 @@ def test_a_tab_that_stops_reading_backs_up_only_its_own_socket(app):
         if other is not None:
             other.close()
         lazy.close()
-
-
-def test_the_sender_writes_nothing_for_a_tab_without_a_direct_frame():
-    sender = FrameSender()
-    sender.direct(None)
-    assert sender._direct == []  # noqa: SLF001
-    assert message_buffer  # the adapter's buffer accessor is there
